@@ -1,0 +1,59 @@
+"""sb3-dsr: DrQ and DSR for Stable-Baselines3.
+
+The public names are imported lazily (PEP 562) so that ``import sb3_dsr`` stays cheap: torch and SB3
+load only when a name is first used.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+__version__ = "0.1.0"
+
+_PUBLIC_NAMES = {
+    "DrQ": "sb3_dsr.drq.drq",
+    "DrQPolicy": "sb3_dsr.drq.policies",
+    "PixelEncoder": "sb3_dsr.drq.policies",
+    "DrQDSR": "sb3_dsr.drq_dsr.drq_dsr",
+    "DSRConfig": "sb3_dsr.drq_dsr.config",
+    "dtft": "sb3_dsr.drq_dsr.losses",
+    "SequenceReplayBuffer": "sb3_dsr.buffers",
+    "WindowSamples": "sb3_dsr.buffers",
+    "random_shift": "sb3_dsr.augmentations",
+}
+
+__all__ = [
+    "DSRConfig",
+    "DrQ",
+    "DrQDSR",
+    "DrQPolicy",
+    "PixelEncoder",
+    "SequenceReplayBuffer",
+    "WindowSamples",
+    "__version__",
+    "dtft",
+    "random_shift",
+]
+
+if TYPE_CHECKING:
+    from sb3_dsr.augmentations import random_shift
+    from sb3_dsr.buffers import SequenceReplayBuffer, WindowSamples
+    from sb3_dsr.drq.drq import DrQ
+    from sb3_dsr.drq.policies import DrQPolicy, PixelEncoder
+    from sb3_dsr.drq_dsr.config import DSRConfig
+    from sb3_dsr.drq_dsr.drq_dsr import DrQDSR
+    from sb3_dsr.drq_dsr.losses import dtft
+
+
+def __getattr__(name: str) -> Any:
+    module = _PUBLIC_NAMES.get(name)
+    if module is None:
+        raise AttributeError(f"module 'sb3_dsr' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return __all__

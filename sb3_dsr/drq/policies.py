@@ -1,0 +1,327 @@
+"""DrQ's policy: a pixel encoder owned by the critic, an actor that reads it with gradients stopped.
+
+SB3's own SAC does the opposite when it shares a features extractor (the actor trains it and the
+critic detaches), so this policy is built by hand rather than from ``SACPolicy``.
+"""
+
+from __future__ import annotations
+
+import copy
+from functools import cache
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.distributions import SquashedDiagGaussianDistribution
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.preprocessing import is_image_space
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from torch import nn
+
+PRECISIONS = ("auto", "fp32", "bf16")
+
+
+@cache
+def _cpu_has_fast_bf16() -> bool:
+    """True where oneDNN runs bf16 convolutions natively (AMX or AVX512-BF16)."""
+    try:
+        return bool(th.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):
+        return False
+
+
+def resolve_autocast_dtype(precision: str, device: th.device) -> th.dtype | None:
+    """The autocast dtype for ``precision`` on ``device``, or None for plain fp32.
+
+    ``"auto"`` picks bf16 where the hardware runs it natively (CPU with AMX/AVX512-BF16, CUDA with
+    bf16 support) because it measured faster there (see ``make bench-speed``), and fp32 elsewhere.
+    """
+    if precision not in PRECISIONS:
+        raise ValueError(f"Unknown precision {precision!r}: choose one of {PRECISIONS}")
+    if precision == "fp32":
+        return None
+    if precision == "bf16":
+        return th.bfloat16
+    if device.type == "cuda":
+        return th.bfloat16 if th.cuda.is_bf16_supported() else None
+    if device.type == "cpu":
+        return th.bfloat16 if _cpu_has_fast_bf16() else None
+    return None
+
+
+def orthogonal_init(module: nn.Module) -> None:
+    """DrQ's initialisation: orthogonal weights (ReLU gain for convolutions), zero biases."""
+    if isinstance(module, nn.Linear):
+        nn.init.orthogonal_(module.weight.data)
+        if module.bias is not None:
+            module.bias.data.zero_()
+    elif isinstance(module, nn.Conv2d):
+        nn.init.orthogonal_(module.weight.data, nn.init.calculate_gain("relu"))
+        if module.bias is not None:
+            module.bias.data.zero_()
+
+
+class PixelEncoder(BaseFeaturesExtractor):
+    """DrQ's encoder: Conv(C->32, 3x3, stride 2), 3x Conv(32->32, 3x3), ReLU after each, then
+    Linear -> ``features_dim``, LayerNorm and (optionally) tanh.
+
+    uint8 inputs are scaled to [0, 1] here; float inputs are taken as already scaled (that is what
+    SB3's own policies pass to a features extractor, so this class also plugs into stock SAC).
+
+    :param observation_space: channel-first image space (C, H, W).
+    :param features_dim: latent size (Table A1: 50).
+    :param n_filters: channels of every convolution.
+    :param n_conv_layers: number of convolutions (the first has stride 2).
+    :param use_tanh: DrQ squashes the latent with tanh; the authors' DSR code does not.
+    :param precision: "auto" (bf16 autocast where the hardware has it, else fp32), "fp32" or "bf16".
+        Only the convolutions and the projection run under autocast; LayerNorm and the output are fp32.
+    :param channels_last: keep convolution weights and activations in NHWC layout (faster with oneDNN and cuDNN).
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Box,
+        features_dim: int = 50,
+        n_filters: int = 32,
+        n_conv_layers: int = 4,
+        use_tanh: bool = True,
+        precision: str = "auto",
+        channels_last: bool = True,
+    ) -> None:
+        super().__init__(observation_space, features_dim)
+        if precision not in PRECISIONS:
+            raise ValueError(f"Unknown precision {precision!r}: choose one of {PRECISIONS}")
+        n_channels, height, width = observation_space.shape
+        layers: list[nn.Module] = [nn.Conv2d(n_channels, n_filters, 3, stride=2), nn.ReLU()]
+        for _ in range(n_conv_layers - 1):
+            layers += [nn.Conv2d(n_filters, n_filters, 3, stride=1), nn.ReLU()]
+        self.convs = nn.Sequential(*layers)
+        with th.no_grad():
+            n_flatten = self.convs(th.zeros(1, n_channels, height, width)).numel()
+        self.projection = nn.Linear(n_flatten, features_dim)
+        self.layer_norm = nn.LayerNorm(features_dim)
+        self.use_tanh = use_tanh
+        self.precision = precision
+        self.channels_last = channels_last
+        self.apply(orthogonal_init)
+        if channels_last:
+            self.convs.to(memory_format=th.channels_last)
+
+    def forward(self, observations: th.Tensor) -> th.Tensor:
+        x = observations.float() / 255.0 if observations.dtype == th.uint8 else observations.float()
+        if self.channels_last:
+            x = x.contiguous(memory_format=th.channels_last)
+        autocast_dtype = resolve_autocast_dtype(self.precision, x.device)
+        with th.autocast(x.device.type, dtype=autocast_dtype or th.float32, enabled=autocast_dtype is not None):
+            h = self.projection(self.convs(x).flatten(1))
+        h = self.layer_norm(h.float())
+        return th.tanh(h) if self.use_tanh else h
+
+
+def mlp(input_dim: int, output_dim: int, net_arch: list[int], activation_fn: type[nn.Module]) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    last = input_dim
+    for width in net_arch:
+        layers += [nn.Linear(last, width), activation_fn()]
+        last = width
+    layers.append(nn.Linear(last, output_dim))
+    return nn.Sequential(*layers)
+
+
+class DrQActor(nn.Module):
+    """Squashed Gaussian policy on the latent: MLP -> (mean, log_std), log_std squashed into bounds.
+
+    It takes latents, not pixels: the encoder belongs to the critic and the actor reads it detached.
+    """
+
+    def __init__(
+        self,
+        features_dim: int,
+        action_dim: int,
+        net_arch: list[int],
+        activation_fn: type[nn.Module] = nn.ReLU,
+        log_std_bounds: tuple[float, float] = (-5.0, 2.0),
+    ) -> None:
+        super().__init__()
+        self.trunk = mlp(features_dim, 2 * action_dim, net_arch, activation_fn)
+        self.log_std_min, self.log_std_max = log_std_bounds
+        self.action_dist = SquashedDiagGaussianDistribution(action_dim)
+        self.apply(orthogonal_init)
+
+    def distribution_params(self, latent: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        mean, log_std = self.trunk(latent).chunk(2, dim=-1)
+        # DrQ squashes log_std smoothly into [min, max] instead of clipping it.
+        log_std = self.log_std_min + 0.5 * (self.log_std_max - self.log_std_min) * (th.tanh(log_std) + 1.0)
+        return mean, log_std
+
+    def forward(self, latent: th.Tensor, deterministic: bool = False) -> th.Tensor:
+        mean, log_std = self.distribution_params(latent)
+        return self.action_dist.actions_from_params(mean, log_std, deterministic=deterministic)
+
+    def action_log_prob(self, latent: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """A reparameterised sample in [-1, 1] and its log-probability, shape (B, 1)."""
+        mean, log_std = self.distribution_params(latent)
+        actions, log_prob = self.action_dist.log_prob_from_params(mean, log_std)
+        return actions, log_prob.reshape(-1, 1)
+
+    def mean_action(self, latent: th.Tensor) -> th.Tensor:
+        """tanh of the Gaussian mean: the policy's deterministic action."""
+        return th.tanh(self.distribution_params(latent)[0])
+
+
+class DrQCritic(nn.Module):
+    """The encoder plus ``n_critics`` Q heads on (latent, action)."""
+
+    def __init__(
+        self,
+        encoder: PixelEncoder,
+        action_dim: int,
+        net_arch: list[int],
+        activation_fn: type[nn.Module] = nn.ReLU,
+        n_critics: int = 2,
+    ) -> None:
+        super().__init__()
+        self.encoder = encoder
+        self.q_networks = nn.ModuleList(
+            mlp(encoder.features_dim + action_dim, 1, net_arch, activation_fn) for _ in range(n_critics)
+        )
+        self.q_networks.apply(orthogonal_init)
+
+    def q_values(self, latent: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
+        latent_action = th.cat([latent, actions], dim=1)
+        return tuple(q_net(latent_action) for q_net in self.q_networks)
+
+    def forward(self, observations: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
+        return self.q_values(self.encoder(observations), actions)
+
+
+def check_image_observation_space(observation_space: spaces.Space, algorithm: str) -> None:
+    """Refuse what the pixel encoder cannot read, with the fix in the message."""
+    if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 3:
+        raise ValueError(
+            f"{algorithm} learns from images: it needs a Box observation space of shape (C, H, W), "
+            f"got {observation_space}. Use a pixel environment (e.g. DistractingDMC-*-v0) or wrap yours "
+            "so that it returns stacked uint8 frames."
+        )
+    if not is_image_space(observation_space, check_channels=False, normalized_image=False):
+        raise ValueError(
+            f"{algorithm} needs uint8 image observations with values in [0, 255], got {observation_space}. "
+            "Return raw frames (dtype uint8); the encoder scales them."
+        )
+    if observation_space.shape[0] > observation_space.shape[-1]:
+        raise ValueError(
+            f"{algorithm} expects channel-first images (C, H, W), got shape {observation_space.shape}. "
+            "Transpose the frames (e.g. VecTransposeImage) or use an env that emits channel-first stacks."
+        )
+
+
+class DrQPolicy(BasePolicy):
+    """Actor, critic (owning the encoder) and the EMA target critic of DrQ.
+
+    :param observation_space: stacked uint8 frames (C, H, W).
+    :param action_space: Box action space.
+    :param lr_schedule: learning rate schedule for the actor and critic optimisers.
+    :param net_arch: hidden layers of the actor and of each Q head (SPEC: two layers of 1024).
+    :param activation_fn: activation of the MLPs.
+    :param features_dim: latent size of the encoder.
+    :param encoder_kwargs: extra :class:`PixelEncoder` arguments (``use_tanh``, ``precision``, ``channels_last`` ...).
+    :param n_critics: number of Q heads.
+    :param log_std_bounds: bounds of the actor's log standard deviation.
+    :param optimizer_class: optimiser of actor and critic.
+    :param optimizer_kwargs: its keyword arguments.
+    :param use_sde: must be False (SB3's off-policy base passes it).
+    """
+
+    actor: DrQActor
+    critic: DrQCritic
+    critic_target: DrQCritic
+
+    def __init__(
+        self,
+        observation_space: spaces.Box,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        net_arch: list[int] | None = None,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        features_dim: int = 50,
+        encoder_kwargs: dict[str, Any] | None = None,
+        n_critics: int = 2,
+        log_std_bounds: tuple[float, float] = (-5.0, 2.0),
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+        use_sde: bool = False,
+    ) -> None:
+        check_image_observation_space(observation_space, "DrQPolicy")
+        if use_sde:
+            raise ValueError("DrQPolicy does not support gSDE: pass use_sde=False.")
+        super().__init__(
+            observation_space,
+            action_space,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+            squash_output=True,
+            normalize_images=True,
+        )
+        self.net_arch = [1024, 1024] if net_arch is None else list(net_arch)
+        self.activation_fn = activation_fn
+        self.features_dim = features_dim
+        self.encoder_kwargs = dict(encoder_kwargs or {})
+        self.n_critics = n_critics
+        self.log_std_bounds = tuple(log_std_bounds)
+        self._build(lr_schedule)
+
+    def _make_critic(self) -> DrQCritic:
+        encoder = PixelEncoder(self.observation_space, self.features_dim, **self.encoder_kwargs)
+        action_dim = int(np.prod(self.action_space.shape))
+        return DrQCritic(encoder, action_dim, self.net_arch, self.activation_fn, self.n_critics)
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        action_dim = int(np.prod(self.action_space.shape))
+        self.actor = DrQActor(self.features_dim, action_dim, self.net_arch, self.activation_fn, self.log_std_bounds)
+        self.critic = self._make_critic()
+        self.critic_target = copy.deepcopy(self.critic)
+        self.critic_target.requires_grad_(False)
+        self.critic_target.train(False)
+        self.actor.optimizer = self.optimizer_class(self.actor.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+        self.critic.optimizer = self.optimizer_class(
+            self.critic.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
+        )
+
+    @property
+    def encoder(self) -> PixelEncoder:
+        """The critic's encoder, which the actor and the auxiliary losses read."""
+        return self.critic.encoder
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            dict(
+                net_arch=self.net_arch,
+                activation_fn=self.activation_fn,
+                features_dim=self.features_dim,
+                encoder_kwargs=self.encoder_kwargs,
+                n_critics=self.n_critics,
+                log_std_bounds=self.log_std_bounds,
+                lr_schedule=self._dummy_schedule,
+                optimizer_class=self.optimizer_class,
+                optimizer_kwargs=self.optimizer_kwargs,
+            )
+        )
+        return data
+
+    def forward(self, obs: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        return self._predict(obs, deterministic=deterministic)
+
+    def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        assert isinstance(observation, th.Tensor)
+        return self.actor(self.encoder(observation), deterministic=deterministic)
+
+    def set_training_mode(self, mode: bool) -> None:
+        self.actor.train(mode)
+        self.critic.train(mode)
+        self.training = mode
+
+
+CnnPolicy = DrQPolicy
