@@ -4,8 +4,8 @@ determinism, logging, the fast path against fp32, and learning on a small pixel 
 from __future__ import annotations
 
 import copy
-from collections import defaultdict
 import os
+from collections import defaultdict
 
 import gymnasium as gym
 import numpy as np

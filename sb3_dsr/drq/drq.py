@@ -181,20 +181,21 @@ class DrQ(SAC):
 
     def _target_q(
         self,
-        next_obs_aug: th.Tensor,
         next_latent: th.Tensor,
+        next_target_latent: th.Tensor,
         rewards: th.Tensor,
         dones: th.Tensor,
         ent_coef: th.Tensor,
     ) -> th.Tensor:
         """Soft Bellman target averaged over the K augmentations (DrQ eq. 3).
 
-        next_obs_aug: (K*B, C, H, W); next_latent: (K*B, L) online encoding of it (no grad);
-        rewards, dones: (B, 1). Returns (B, 1).
+        next_latent: (K*B, L) online encoding of the K shifted next observations (drives the next action);
+        next_target_latent: (K*B, L) the target encoder's encoding of the same images;
+        rewards, dones: (B, 1). Returns (B, 1), without gradient.
         """
         with th.no_grad():
             next_actions, next_log_prob = self.actor.action_log_prob(next_latent)  # (K*B, A), (K*B, 1)
-            target_q = th.cat(self.critic_target(next_obs_aug, next_actions), dim=1)  # (K*B, n_critics)
+            target_q = th.cat(self.critic_target.q_values(next_target_latent, next_actions), dim=1)  # (K*B, n_q)
             next_v = target_q.min(dim=1, keepdim=True).values - ent_coef * next_log_prob  # (K*B, 1)
             next_v = next_v.view(self.n_target_augs, -1, 1).mean(dim=0)  # (B, 1)
             return rewards + (1.0 - dones) * self.gamma * next_v
@@ -230,9 +231,10 @@ class DrQ(SAC):
         loss.backward()
         self.critic.optimizer.step()
 
-    def _after_step(self) -> None:
-        """Count the step and move the target critic when it is due."""
-        self._n_updates += 1
+    def _is_actor_step(self) -> bool:
+        return self._n_updates % self.actor_update_interval == 0
+
+    def _update_target_if_due(self) -> None:
         if self._n_updates % self.target_update_interval == 0:
             polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
 
@@ -249,6 +251,7 @@ class DrQ(SAC):
         for _ in range(gradient_steps):
             data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
             self._drq_step(data.observations, data.actions, data.next_observations, data.rewards, data.dones, stats)
+            self._n_updates += 1
         self._record_stats(stats)
 
     def _drq_step(
@@ -267,15 +270,16 @@ class DrQ(SAC):
         latent = self.policy.encoder(obs_aug)  # (M*B, L), trains the encoder
         with th.no_grad():
             next_latent = self.policy.encoder(next_obs_aug)  # (K*B, L)
-        target_q = self._target_q(next_obs_aug, next_latent, rewards, dones, ent_coef)
+            next_target_latent = self.critic_target.encoder(next_obs_aug)  # (K*B, L)
+        target_q = self._target_q(next_latent, next_target_latent, rewards, dones, ent_coef)
         critic_loss = self._critic_loss(latent, actions, target_q)
         self._critic_step(critic_loss)
         stats["critic_loss"].append(critic_loss.item())
         stats["ent_coef"].append(ent_coef.item())
-        if self._n_updates % self.actor_update_interval == 0:
+        if self._is_actor_step():
             self._actor_and_temperature_step(latent[:batch].detach(), ent_coef, stats)
         raise_if_not_finite({k: v[-1] for k, v in stats.items()}, self._n_updates, type(self).__name__)
-        self._after_step()
+        self._update_target_if_due()
 
     def _record_stats(self, stats: dict[str, list[float]]) -> None:
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
