@@ -15,6 +15,7 @@ import numpy as np
 from gymnasium import spaces
 
 BACKGROUNDS = (None, "train", "test")
+DYNAMICS = ("velocity", "acceleration")
 GOAL_COLOUR = np.array([0, 90, 255], dtype=np.uint8)[:, None, None]
 
 
@@ -27,7 +28,10 @@ class PixelPointMassEnv(gym.Env):
     :param background: None (black), "train" or "test": random-noise backgrounds from disjoint palettes,
         redrawn every ``background_period`` steps, so they carry no information about the state.
     :param background_period: steps between background changes.
-    :param step_size: distance moved per unit action.
+    :param step_size: distance moved per unit action ("velocity") or velocity gained per unit action
+        ("acceleration").
+    :param dynamics: "velocity" (the action sets the velocity; the state is the position) or "acceleration"
+        (the action is a force; the state is position and velocity, and the point bounces off the walls).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
@@ -40,8 +44,11 @@ class PixelPointMassEnv(gym.Env):
         background: str | None = None,
         background_period: int = 1,
         step_size: float = 0.15,
+        dynamics: str = "velocity",
         render_mode: str | None = None,
     ) -> None:
+        if dynamics not in DYNAMICS:
+            raise ValueError(f"Unknown dynamics {dynamics!r}: choose one of {DYNAMICS}")
         if background not in BACKGROUNDS:
             raise ValueError(f"Unknown background {background!r}: choose one of {BACKGROUNDS}")
         if size < 16:
@@ -52,6 +59,8 @@ class PixelPointMassEnv(gym.Env):
         self.background = background
         self.background_period = background_period
         self.step_size = step_size
+        self.dynamics = dynamics
+        self.velocity = np.zeros(2)
         self.render_mode = render_mode
         self.observation_space = spaces.Box(0, 255, (3 * frame_stack, size, size), dtype=np.uint8)
         self.action_space = spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
@@ -63,8 +72,10 @@ class PixelPointMassEnv(gym.Env):
 
     @property
     def state(self) -> np.ndarray:
-        """The true state: the point's position in [0, 1]^2."""
-        return self.position.copy()
+        """The true state: the position in [0, 1]^2, and the velocity with "acceleration" dynamics."""
+        if self.dynamics == "velocity":
+            return self.position.copy()
+        return np.concatenate([self.position, self.velocity])
 
     def _draw_background(self) -> None:
         if self.background is None:
@@ -95,6 +106,7 @@ class PixelPointMassEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
         super().reset(seed=seed)
         self.position = self.np_random.uniform(0.05, 0.95, size=2)
+        self.velocity = np.zeros(2)
         self._steps = 0
         self._draw_background()
         frame = self._frame()
@@ -103,7 +115,14 @@ class PixelPointMassEnv(gym.Env):
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
         action = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
-        self.position = np.clip(self.position + self.step_size * action, 0.0, 1.0)
+        if self.dynamics == "velocity":
+            self.position = np.clip(self.position + self.step_size * action, 0.0, 1.0)
+        else:
+            self.velocity = np.clip(self.velocity + self.step_size * action, -0.2, 0.2)
+            position = self.position + self.velocity
+            bounced = (position < 0.0) | (position > 1.0)
+            self.velocity[bounced] *= -1.0
+            self.position = np.clip(position, 0.0, 1.0)
         self._steps += 1
         if self._steps % self.background_period == 0:
             self._draw_background()
