@@ -94,9 +94,10 @@ class PixelEncoder(BaseFeaturesExtractor):
         if precision not in PRECISIONS:
             raise ValueError(f"Unknown precision {precision!r}: choose one of {PRECISIONS}")
         n_channels, height, width = observation_space.shape
-        layers: list[nn.Module] = [nn.Conv2d(n_channels, n_filters, 3, stride=2), nn.ReLU()]
+        # In-place ReLUs: the encoder is memory-bound on CPU, and convolution backward does not need its output.
+        layers: list[nn.Module] = [nn.Conv2d(n_channels, n_filters, 3, stride=2), nn.ReLU(inplace=True)]
         for _ in range(n_conv_layers - 1):
-            layers += [nn.Conv2d(n_filters, n_filters, 3, stride=1), nn.ReLU()]
+            layers += [nn.Conv2d(n_filters, n_filters, 3, stride=1), nn.ReLU(inplace=True)]
         self.convs = nn.Sequential(*layers)
         with th.no_grad():
             n_flatten = self.convs(th.zeros(1, n_channels, height, width)).numel()
@@ -109,11 +110,22 @@ class PixelEncoder(BaseFeaturesExtractor):
         if channels_last:
             self.convs.to(memory_format=th.channels_last)
 
-    def forward(self, observations: th.Tensor) -> th.Tensor:
-        x = observations.float() / 255.0 if observations.dtype == th.uint8 else observations.float()
+    def scale_input(self, observations: th.Tensor, dtype: th.dtype) -> th.Tensor:
+        """uint8 -> ``dtype`` in [0, 1], laid out for the convolutions.
+
+        The layout change happens on the 1-byte pixels and the cast writes the compute dtype directly:
+        each full-size float copy avoided is a pass over the batch's memory saved.
+        """
+        x = observations
         if self.channels_last:
             x = x.contiguous(memory_format=th.channels_last)
-        autocast_dtype = resolve_autocast_dtype(self.precision, x.device)
+        if x.dtype == th.uint8:
+            return x.to(dtype).mul_(1.0 / 255.0)
+        return x.to(dtype)
+
+    def forward(self, observations: th.Tensor) -> th.Tensor:
+        autocast_dtype = resolve_autocast_dtype(self.precision, observations.device)
+        x = self.scale_input(observations, autocast_dtype or th.float32)
         with th.autocast(x.device.type, dtype=autocast_dtype or th.float32, enabled=autocast_dtype is not None):
             h = self.projection(self.convs(x).flatten(1))
         h = self.layer_norm(h.float())

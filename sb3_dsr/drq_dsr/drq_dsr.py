@@ -89,6 +89,11 @@ class DrQDSR(DrQ):
         return optimizers
 
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
+        window = self.dsr_config.window_length
+        if self.replay_buffer.size() <= 4 * window and self.replay_buffer.num_valid_windows(window) == 0:
+            # A model resumed without its replay buffer: collect a few steps before the first update.
+            self.logger.record("train/waiting_for_windows", 1)
+            return
         self.policy.set_training_mode(True)
         self.dsr_heads.train(True)
         self._update_learning_rate(self._optimizers())

@@ -1,0 +1,45 @@
+"""Gymnasium environments of sb3-dsr, registered on import.
+
+``import envs`` (or rl-zoo3's ``--gym-packages envs``, or ``gym.make("envs:<ID>")``) registers
+
+* ``DistractingDMC-<domain>-<task>-v0``: DeepMind Control from pixels with natural-video backgrounds and
+  camera and colour distractions (:class:`envs.dmc.DistractingDMCEnv`), for every task in :data:`DMC_TASKS`;
+* ``DrivingDistracted-v0``: highway-env driving with task-irrelevant visual noise (``envs.driving``).
+
+Registration is lazy: nothing heavy (dm_control, MuJoCo, highway-env) is imported until an environment is
+made.
+"""
+
+from __future__ import annotations
+
+from gymnasium.envs.registration import register, registry
+
+__all__ = ["DMC_TASKS", "dmc_env_id"]
+
+#: (domain, task) -> default action repeat (physics steps per agent step), from SPEC section 2 / the paper's
+#: Table A1; pendulum-swingup has none in the paper, 4 is our choice (that of reacher and most tasks).
+DMC_TASKS: dict[tuple[str, str], int] = {
+    ("reacher", "easy"): 4,
+    ("finger", "spin"): 2,
+    ("pendulum", "swingup"): 4,
+    ("hopper", "stand"): 4,
+    ("walker", "walk"): 2,
+    ("walker", "stand"): 4,
+    ("cartpole", "swingup"): 8,
+    ("cheetah", "run"): 4,
+    ("ball_in_cup", "catch"): 4,
+}
+
+
+def dmc_env_id(domain: str, task: str) -> str:
+    """Gymnasium ID of a DistractingDMC task, e.g. ``dmc_env_id("cheetah", "run")``."""
+    return f"DistractingDMC-{domain}-{task}-v0"
+
+
+for (_domain, _task), _repeat in DMC_TASKS.items():
+    _id = dmc_env_id(_domain, _task)
+    if _id not in registry:
+        register(id=_id, entry_point="envs.dmc:DistractingDMCEnv", kwargs={"domain": _domain, "task": _task})
+
+if "DrivingDistracted-v0" not in registry:
+    register(id="DrivingDistracted-v0", entry_point="envs.driving:DrivingDistractedEnv")

@@ -1,0 +1,405 @@
+"""Visual distractions of the Distracting Control Suite (Stone et al. 2021), rebuilt for today's MuJoCo.
+
+* :class:`VideoBackground`: natural video behind the body. The frame is rendered with the skybox off and
+  the floor partly transparent (the suite's per-domain alpha); the pixels where no opaque geometry was
+  drawn (depth buffer at the far value) are filled with the video, exactly where only sky shows and
+  alpha-blended where the transparent floor shows. Opaque pixels (the body) are never written.
+* :class:`CameraDistraction`: the camera orbits its look-at point (azimuth, elevation), zooms and rolls
+  within ranges that scale with the difficulty; when dynamic it does a bounded, smooth random walk.
+* :class:`ColourDistraction`: every material's RGB is drawn per episode within ``+-scale`` of the
+  original; when dynamic it does a small random walk per physics step.
+
+The constants are the suite's (``suite_utils.py``): difficulty scales 0.1 / 0.2 / 0.3, 4 / 8 / all videos,
+floor alpha 0.0 for reacher, 1.0 for walker and cheetah, 0.3 for the others, and the camera and colour
+ranges of :func:`camera_params` and :func:`colour_params`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+__all__ = [
+    "DIFFICULTY_NUM_VIDEOS",
+    "DIFFICULTY_SCALE",
+    "CameraDistraction",
+    "CameraParams",
+    "ColourDistraction",
+    "ColourParams",
+    "VideoBackground",
+    "camera_params",
+    "colour_params",
+    "difficulty_scale",
+    "ground_plane_alpha",
+]
+
+#: Distraction scale per difficulty (Stone et al. 2021).
+DIFFICULTY_SCALE: dict[str, float] = {"easy": 0.1, "medium": 0.2, "hard": 0.3}
+#: Number of background videos per difficulty; ``None`` is all videos of the split.
+DIFFICULTY_NUM_VIDEOS: dict[str, int | None] = {"easy": 4, "medium": 8, "hard": None}
+
+
+def difficulty_scale(distraction: str | float) -> float:
+    """The scale in [0, 1] of a difficulty name (``"easy"``, ``"medium"``, ``"hard"``) or of a number."""
+    if isinstance(distraction, str):
+        if distraction not in DIFFICULTY_SCALE:
+            raise ValueError(
+                f"Unknown difficulty {distraction!r}: use one of {sorted(DIFFICULTY_SCALE)}, a scale in [0, 1], "
+                "or None for the clean task."
+            )
+        return DIFFICULTY_SCALE[distraction]
+    if isinstance(distraction, bool) or not isinstance(distraction, (int, float, np.floating, np.integer)):
+        raise TypeError(
+            f"distraction must be 'easy', 'medium', 'hard', a float in [0, 1] or None, got {distraction!r}."
+        )
+    if not 0.0 <= float(distraction) <= 1.0:
+        raise ValueError(f"Difficulty scale {distraction!r} is out of range: use a value in [0, 1] (hard is 0.3).")
+    return float(distraction)
+
+
+def ground_plane_alpha(domain: str) -> float:
+    """Floor alpha of the Distracting Control Suite: 0.0 for reacher, 1.0 for walker and cheetah, else 0.3."""
+    if domain == "reacher":
+        return 0.0
+    if domain in ("walker", "cheetah"):
+        return 1.0
+    return 0.3
+
+
+@dataclass(frozen=True)
+class CameraParams:
+    """Ranges of the camera distraction (angles in radians, velocities per physics step).
+
+    Positions are perturbed in a spherical frame around the look-at point: azimuth within
+    ``+-horizontal_delta``, elevation within ``+-vertical_delta``, roll within ``+-roll_delta``, and the
+    distance between ``(1 - max_zoom_in) d`` and ``(1 + max_zoom_out) d``. ``vel_std`` and ``max_vel`` are in
+    scene units along the sphere (divided by the distance to give radians); ``roll_std`` and
+    ``max_roll_vel`` are in radians.
+    """
+
+    horizontal_delta: float
+    vertical_delta: float
+    roll_delta: float
+    vel_std: float
+    max_vel: float
+    roll_std: float
+    max_roll_vel: float
+    max_zoom_in: float
+    max_zoom_out: float
+    limit_to_upper_quadrant: bool
+
+
+def camera_params(domain: str, scale: float, dynamic: bool) -> CameraParams:
+    """The suite's ``get_camera_kwargs``: every range is proportional to ``scale``."""
+    if not 0.0 <= scale <= 1.0:
+        raise ValueError(f"Camera distraction scale {scale!r} is out of range: use a value in [0, 1].")
+    return CameraParams(
+        horizontal_delta=math.pi / 2 * scale,
+        vertical_delta=math.pi / 2 * scale,
+        roll_delta=math.pi / 2 * scale,
+        vel_std=0.1 * scale if dynamic else 0.0,
+        max_vel=0.4 * scale if dynamic else 0.0,
+        roll_std=math.pi / 300 * scale if dynamic else 0.0,
+        max_roll_vel=math.pi / 50 * scale if dynamic else 0.0,
+        max_zoom_in=0.5 * scale,
+        max_zoom_out=1.5 * scale,
+        limit_to_upper_quadrant=domain != "reacher",
+    )
+
+
+@dataclass(frozen=True)
+class ColourParams:
+    """Ranges of the colour distraction: RGB within ``+-max_delta`` of the original, ``step_std`` per step."""
+
+    max_delta: float
+    step_std: float
+
+
+def colour_params(scale: float, dynamic: bool) -> ColourParams:
+    """The suite's ``get_color_kwargs``."""
+    if not 0.0 <= scale <= 1.0:
+        raise ValueError(f"Colour distraction scale {scale!r} is out of range: use a value in [0, 1].")
+    return ColourParams(max_delta=scale, step_std=0.03 * scale if dynamic else 0.0)
+
+
+def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
+    """Rotation matrix about the unit vector ``axis`` by ``angle`` (right hand), Rodrigues' formula."""
+    x, y, z = axis
+    c, s = math.cos(angle), math.sin(angle)
+    t = 1.0 - c
+    return np.array(
+        [
+            [c + x * x * t, x * y * t - z * s, x * z * t + y * s],
+            [y * x * t + z * s, c + y * y * t, y * z * t - x * s],
+            [z * x * t - y * s, z * y * t + x * s, c + z * z * t],
+        ]
+    )
+
+
+def _normalize(v: np.ndarray) -> np.ndarray:
+    n = float(np.linalg.norm(v))
+    return v / n if n > 1e-12 else v
+
+
+_Z = np.array([0.0, 0.0, 1.0])
+
+
+class CameraDistraction:
+    """Perturbs the pose of the rendering camera around its look-at point.
+
+    The look-at point lies on the camera's viewing ray at ``distance`` (set per episode by :meth:`reset`),
+    so the unperturbed pose is the task's own camera. Offsets are drawn uniformly in their ranges at reset;
+    with a dynamic camera they then follow a random walk on the velocity, clipped to ``max_vel`` and bouncing
+    off the range limits, one step per physics step.
+
+    :param params: ranges, from :func:`camera_params`
+    """
+
+    def __init__(self, params: CameraParams) -> None:
+        self.params = params
+        self.distance = 1.0
+        self.base_elevation = 0.0
+        # state: azimuth offset, elevation offset (rad), zoom factor; roll (rad)
+        self.offset = np.zeros(3)
+        self.velocity = np.zeros(3)
+        self.roll = 0.0
+        self.roll_velocity = 0.0
+        self._low = np.zeros(3)
+        self._high = np.zeros(3)
+
+    def reset(self, rng: np.random.Generator, distance: float, base_elevation: float) -> None:
+        """Start an episode.
+
+        :param rng: random generator of this distraction
+        :param distance: distance from the camera to its look-at point along the viewing ray
+        :param base_elevation: elevation (rad) of the camera seen from the look-at point, before perturbation
+        """
+        p = self.params
+        self.distance = max(float(distance), 1e-3)
+        self.base_elevation = float(base_elevation)
+        lo_el, hi_el = -p.vertical_delta, p.vertical_delta
+        if p.limit_to_upper_quadrant:
+            # Keep the camera above the horizontal plane of the look-at point and short of the pole.
+            floor = min(0.0, self.base_elevation)
+            ceiling = max(math.pi / 2 - 0.05, self.base_elevation)
+            lo_el = max(lo_el, floor - self.base_elevation)
+            hi_el = min(hi_el, ceiling - self.base_elevation)
+        self._low = np.array([-p.horizontal_delta, lo_el, 1.0 - p.max_zoom_in])
+        self._high = np.array([p.horizontal_delta, hi_el, 1.0 + p.max_zoom_out])
+        self.offset = rng.uniform(self._low, self._high)
+        self.roll = float(rng.uniform(-p.roll_delta, p.roll_delta))
+        self.velocity = np.zeros(3)
+        self.roll_velocity = 0.0
+
+    def step(self, rng: np.random.Generator, num_steps: int = 1) -> None:
+        """Advance the random walk by ``num_steps`` physics steps (no-op for a static camera)."""
+        p = self.params
+        if p.max_vel <= 0.0 and p.max_roll_vel <= 0.0:
+            return
+        noise = rng.standard_normal((num_steps, 4))
+        for i in range(num_steps):
+            if p.max_vel > 0.0:
+                self.velocity += p.vel_std * noise[i, :3]
+                speed = float(np.linalg.norm(self.velocity))
+                if speed > p.max_vel:
+                    self.velocity *= p.max_vel / speed
+                self.offset += self.velocity / self.distance
+                over = self.offset > self._high
+                under = self.offset < self._low
+                if over.any() or under.any():
+                    self.offset = np.clip(self.offset, self._low, self._high)
+                    self.velocity[over | under] *= -1.0
+            if p.max_roll_vel > 0.0:
+                self.roll_velocity = float(
+                    np.clip(self.roll_velocity + p.roll_std * noise[i, 3], -p.max_roll_vel, p.max_roll_vel)
+                )
+                self.roll += self.roll_velocity
+                if abs(self.roll) > p.roll_delta:
+                    self.roll = math.copysign(p.roll_delta, self.roll)
+                    self.roll_velocity = -self.roll_velocity
+
+    def perturb(
+        self, pos: np.ndarray, forward: np.ndarray, up: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The perturbed (position, forward, up) of a camera with the given unperturbed pose."""
+        forward = _normalize(np.asarray(forward, dtype=np.float64))
+        up = np.asarray(up, dtype=np.float64)
+        center = pos + self.distance * forward
+        offset = -self.distance * forward
+        azimuth, elevation, zoom = self.offset
+        # Elevation: rotate in the vertical plane of the offset (positive = up); a camera looking straight
+        # down (reacher) has no such plane, it tilts about its own right axis instead.
+        axis = np.cross(offset, _Z)
+        if np.linalg.norm(axis) < 1e-6 * self.distance:
+            axis = np.cross(forward, up)
+        rot = _rotation(_Z, azimuth) @ _rotation(_normalize(axis), elevation)
+        new_offset = zoom * (rot @ offset)
+        new_forward = _normalize(-new_offset)
+        new_up = _rotation(new_forward, self.roll) @ (rot @ up)
+        new_up = _normalize(new_up - np.dot(new_up, new_forward) * new_forward)
+        return center + new_offset, new_forward, new_up
+
+    def apply(self, scene) -> None:
+        """Replace the pose of the scene's cameras (both eyes, after ``mjv_updateScene``) by the perturbed one.
+
+        :param scene: a ``mujoco.MjvScene``
+        """
+        cams = scene.camera
+        pos = 0.5 * (np.asarray(cams[0].pos, dtype=np.float64) + np.asarray(cams[1].pos, dtype=np.float64))
+        forward = np.asarray(cams[0].forward, dtype=np.float64)
+        up = np.asarray(cams[0].up, dtype=np.float64)
+        new_pos, new_forward, new_up = self.perturb(pos, forward, up)
+        for cam in (cams[0], cams[1]):
+            cam.pos[:] = new_pos
+            cam.forward[:] = new_forward
+            cam.up[:] = new_up
+
+
+class ColourDistraction:
+    """Perturbs the RGB of every material of a MuJoCo model (``mat_rgba[:, :3]``; alpha is kept).
+
+    :param mat_rgba: the model's ``mat_rgba`` array (written in place)
+    :param params: ranges, from :func:`colour_params`
+    """
+
+    def __init__(self, mat_rgba: np.ndarray, params: ColourParams) -> None:
+        self.params = params
+        self._mat_rgba = mat_rgba
+        self.original = np.array(mat_rgba[:, :3], dtype=np.float64)
+        self.low = np.clip(self.original - params.max_delta, 0.0, 1.0)
+        self.high = np.clip(self.original + params.max_delta, 0.0, 1.0)
+        self.current = self.original.copy()
+
+    def reset(self, rng: np.random.Generator) -> None:
+        """Draw this episode's colours uniformly within the ranges and write them to the model."""
+        self.current = rng.uniform(self.low, self.high)
+        self._mat_rgba[:, :3] = self.current
+
+    def step(self, rng: np.random.Generator, num_steps: int = 1) -> None:
+        """Random walk of the colours by ``num_steps`` physics steps (no-op when static)."""
+        if self.params.step_std <= 0.0:
+            return
+        noise = rng.standard_normal((num_steps, *self.current.shape))
+        for i in range(num_steps):
+            self.current = np.clip(self.current + self.params.step_std * noise[i], self.low, self.high)
+        self._mat_rgba[:, :3] = self.current
+
+    def restore(self) -> None:
+        """Write the original colours back."""
+        self._mat_rgba[:, :3] = self.original
+
+
+class VideoBackground:
+    """Natural video composited behind the body.
+
+    Each episode picks one video at random; a dynamic background starts at a random frame and direction and
+    moves one frame per physics step, bouncing at the ends; a static one shows one random frame.
+
+    :meth:`composite` is given the rendered frame (skybox off, so sky pixels are black) and the depth buffer
+    (1.0 where no opaque geometry was drawn: transparent geoms do not write depth). There,
+    ``frame = video`` where the frame is black (sky only) and ``frame += w * video`` elsewhere: the floor
+    drawn over black is ``(1 - w) * floor``, so this is exactly what OpenGL would blend over the video.
+    ``w`` is ``1 - alpha`` for a floor drawn once; MuJoCo draws a transparent plane twice, which makes it
+    ``(1 - alpha) ** 2`` (the environment measures it, see ``envs.dmc.floor_video_weight``). All buffers
+    are allocated once.
+
+    :param videos: per frame shape (height, width), the list of videos (N, height, width, 3) uint8 at it;
+        all lists hold the same videos in the same order
+    :param names: one name per video
+    :param floor_alpha: opacity of the floor material (0 transparent ... 1 opaque)
+    :param dynamic: moving (True) or a single random frame per episode (False)
+    :param floor_video_weight: ``w``, the share of the video seen through the floor (default ``1 - alpha``)
+    """
+
+    def __init__(
+        self,
+        videos: dict[tuple[int, int], list[np.ndarray]],
+        names: list[str],
+        floor_alpha: float,
+        dynamic: bool,
+        floor_video_weight: float | None = None,
+    ) -> None:
+        if not videos or not names:
+            raise ValueError("VideoBackground needs at least one video.")
+        lengths = {tuple(v.shape[0] for v in vids) for vids in videos.values()}
+        if len(lengths) != 1 or any(len(vids) != len(names) for vids in videos.values()):
+            raise ValueError("Every frame shape must hold the same videos, one per name.")
+        if not 0.0 <= floor_alpha <= 1.0:
+            raise ValueError(f"floor_alpha={floor_alpha!r} is out of range: use a value in [0, 1].")
+        self.videos = videos
+        self.names = list(names)
+        self.floor_alpha = float(floor_alpha)
+        self.floor_video_weight = 1.0 - self.floor_alpha if floor_video_weight is None else float(floor_video_weight)
+        if not 0.0 <= self.floor_video_weight <= 1.0:
+            raise ValueError(f"floor_video_weight={floor_video_weight!r} is out of range: use a value in [0, 1].")
+        self.dynamic = bool(dynamic)
+        self.video_index = 0
+        self.frame_index = 0
+        self.direction = 1
+        self._buffers: dict[tuple[int, int], tuple[np.ndarray, ...]] = {}
+        for h, w in videos:
+            self._buffers[(h, w)] = (
+                np.empty((h, w), np.uint8),  # background mask (depth at far)
+                np.empty((h, w), np.uint8),  # black pixels
+                np.empty((h, w), np.uint8),  # sky-only mask
+                np.empty((h, w), np.uint8),  # floor-over-sky mask
+                np.empty((h, w, 3), np.uint8),  # (1 - alpha) * video
+            )
+
+    @property
+    def num_frames(self) -> int:
+        """Length of the current video."""
+        return next(iter(self.videos.values()))[self.video_index].shape[0]
+
+    @property
+    def video_name(self) -> str:
+        """Name of the current video."""
+        return self.names[self.video_index]
+
+    def reset(self, rng: np.random.Generator) -> None:
+        """Pick this episode's video, start frame and direction."""
+        self.video_index = int(rng.integers(len(self.names)))
+        self.frame_index = int(rng.integers(self.num_frames))
+        self.direction = 1 if rng.random() < 0.5 else -1
+
+    def step(self, num_steps: int = 1) -> None:
+        """Advance by ``num_steps`` frames (one per physics step), bouncing at the ends; static: no-op."""
+        n = self.num_frames
+        if not self.dynamic or n < 2:
+            return
+        for _ in range(num_steps):
+            nxt = self.frame_index + self.direction
+            if nxt < 0 or nxt >= n:
+                self.direction = -self.direction
+                nxt = self.frame_index + self.direction
+            self.frame_index = nxt
+
+    def current_frame(self, shape: tuple[int, int]) -> np.ndarray:
+        """The current video frame at ``shape`` (height, width): read-only (height, width, 3) uint8."""
+        return self.videos[shape][self.video_index][self.frame_index]
+
+    def composite(self, frame: np.ndarray, depth: np.ndarray) -> np.ndarray:
+        """Put the current video frame behind the body, in place.
+
+        :param frame: rendered RGB (H, W, 3) uint8, C-contiguous, rendered with the skybox off
+        :param depth: depth buffer (H, W) float32, 1.0 where nothing opaque was drawn
+        :return: ``frame``
+        """
+        shape = (frame.shape[0], frame.shape[1])
+        bg_mask, black, sky, floor, scaled = self._buffers[shape]
+        video = self.current_frame(shape)
+        cv2.compare(depth, 1.0, cv2.CMP_GE, dst=bg_mask)
+        if self.floor_alpha <= 0.0 or self.floor_alpha >= 1.0:
+            # No partly transparent floor: every background pixel shows only the sky (or an invisible floor).
+            cv2.copyTo(video, bg_mask, frame)
+            return frame
+        cv2.inRange(frame, (0, 0, 0), (0, 0, 0), dst=black)
+        cv2.bitwise_and(bg_mask, black, dst=sky)
+        cv2.bitwise_xor(bg_mask, sky, dst=floor)
+        cv2.convertScaleAbs(video, dst=scaled, alpha=self.floor_video_weight)
+        cv2.add(frame, scaled, dst=frame, mask=floor)
+        cv2.copyTo(video, sky, frame)
+        return frame

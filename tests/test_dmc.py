@@ -1,0 +1,538 @@
+"""Tests of the DistractingDMC environments: registration, checkers, episodes, seeding, distractions."""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+import warnings
+from contextlib import closing
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported: headless rendering
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import pytest
+from dm_control import suite
+from gymnasium.utils import seeding
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+import envs
+from envs import DMC_TASKS, dmc_env_id
+from envs import videos as V
+from envs.distractions import (
+    CameraDistraction,
+    ColourDistraction,
+    VideoBackground,
+    camera_params,
+    colour_params,
+    ground_plane_alpha,
+)
+from envs.dmc import DistractingDMCEnv, FrameRenderer, floor_video_weight
+
+ALL_IDS = [dmc_env_id(d, t) for d, t in DMC_TASKS]
+PAPER_SIX = ["reacher-easy", "finger-spin", "pendulum-swingup", "hopper-stand", "walker-walk", "walker-stand"]
+
+
+@pytest.fixture(autouse=True)
+def _offline_videos(monkeypatch):
+    monkeypatch.delenv("DAVIS_DIR", raising=False)
+
+
+def make(env_id: str, **kwargs) -> gym.Env:
+    return gym.make(env_id, **kwargs)
+
+
+# ------------------------------------------------------------------------------------------ registration
+def test_import_is_cheap_and_registers_every_id():
+    code = (
+        "import sys, envs, gymnasium as gym\n"
+        "heavy = [m for m in ('dm_control', 'mujoco', 'highway_env', 'torch') if m in sys.modules]\n"
+        "assert not heavy, heavy\n"
+        "ids = [i for i in gym.registry if i.startswith(('DistractingDMC-', 'DrivingDistracted'))]\n"
+        "print(len(ids))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=os.getcwd())
+    assert int(out.stdout.strip()) == len(DMC_TASKS) + 1
+    for name in PAPER_SIX + ["cartpole-swingup", "cheetah-run", "ball_in_cup-catch"]:
+        assert f"DistractingDMC-{name}-v0" in gym.registry
+    assert gym.registry["DrivingDistracted-v0"].entry_point == "envs.driving:DrivingDistractedEnv"
+
+
+def test_make_with_module_prefix():
+    with closing(gym.make("envs:DistractingDMC-cheetah-run-v0", distraction=None)) as env:
+        assert isinstance(env.unwrapped, DistractingDMCEnv)
+        assert env.unwrapped.action_repeat == 4
+
+
+@pytest.mark.parametrize("videos", ["train", "test"])
+@pytest.mark.parametrize("env_id", ALL_IDS)
+def test_gymnasium_and_sb3_check_env(env_id, videos):
+    with closing(make(env_id, videos=videos, render_mode="rgb_array")) as env:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # a checker warning is a failure
+            gym_check_env(env.unwrapped, skip_render_check=False)
+            sb3_check_env(env, warn=True)
+        obs, _ = env.reset(seed=1)
+        assert obs.shape == (9, 84, 84) and obs.dtype == np.uint8
+        assert env.observation_space.shape == (9, 84, 84)
+        assert np.all(env.action_space.low == -1.0) and np.all(env.action_space.high == 1.0)
+
+
+# ------------------------------------------------------------------------------------------- episodes
+def test_episode_is_1000_physics_steps_and_truncates():
+    with closing(make("DistractingDMC-cartpole-swingup-v0", shadows=False)) as env:
+        env.reset(seed=0)
+        steps, terminated, truncated, info = 0, False, False, {}
+        while not (terminated or truncated):
+            _, _, terminated, truncated, info = env.step(env.action_space.sample())
+            steps += 1
+        assert steps == 1000 // 8 and truncated and not terminated and info["physics_steps"] == 1000
+        with pytest.raises(RuntimeError, match="call reset"):
+            env.step(env.action_space.sample())
+
+
+def test_action_repeat_not_dividing_the_episode():
+    with closing(make("DistractingDMC-reacher-easy-v0", distraction=None, action_repeat=3, shadows=False)) as env:
+        env.reset(seed=0)
+        steps, done, info = 0, False, {}
+        while not done:
+            _, _, terminated, truncated, info = env.step(env.action_space.sample())
+            done = terminated or truncated
+            steps += 1
+        assert steps == math.ceil(1000 / 3) and info["physics_steps"] == 1000
+
+
+@pytest.mark.parametrize(("domain", "task"), [("finger", "spin"), ("cheetah", "run")])
+def test_clean_env_is_the_dm_control_task(domain, task):
+    """Same seed and actions: our rewards and physics state are dm_control's, with our action repeat."""
+    seed, repeat = 5, DMC_TASKS[(domain, task)]
+    with closing(make(dmc_env_id(domain, task), distraction=None)) as env:
+        env.reset(seed=seed)
+        rng, _ = seeding.np_random(seed)
+        task_seed = int(rng.integers(0, 2**31 - 1, size=4)[0])
+        reference = suite.load(domain, task, task_kwargs={"random": task_seed})
+        reference.reset()
+        actions = np.random.default_rng(0).uniform(-1, 1, size=(6, *env.action_space.shape)).astype(np.float32)
+        for action in actions:
+            _, reward, *_ = env.step(action)
+            expected = sum(reference.step(action).reward for _ in range(repeat))
+            assert reward == pytest.approx(expected, rel=1e-12, abs=1e-12)
+        np.testing.assert_array_equal(env.unwrapped.physics.data.qpos, reference.physics.data.qpos)
+        assert env.unwrapped.physics.data.time == pytest.approx(6 * repeat * reference.control_timestep())
+
+
+def test_frame_stack_newest_last_and_render():
+    with closing(make("DistractingDMC-walker-walk-v0", render_mode="rgb_array")) as env:
+        obs0, _ = env.reset(seed=0)
+        np.testing.assert_array_equal(obs0[0:3], obs0[3:6])
+        np.testing.assert_array_equal(obs0[3:6], obs0[6:9])
+        obs1, *_ = env.step(env.action_space.sample())
+        obs2, *_ = env.step(env.action_space.sample())
+        np.testing.assert_array_equal(obs2[0:6], obs1[3:9])
+        assert not np.array_equal(obs2[6:9], obs1[6:9])
+        frame = env.render()
+        assert frame.shape == (84, 84, 3) and frame.dtype == np.uint8
+        np.testing.assert_array_equal(frame, obs2[6:9].transpose(1, 2, 0))
+    with closing(make("DistractingDMC-walker-walk-v0", frame_stack=2, size=64, render_mode="rgb_array",
+                      render_size=128)) as env:  # fmt: skip
+        obs, _ = env.reset(seed=0)
+        assert obs.shape == (6, 64, 64)
+        assert env.render().shape == (128, 128, 3)
+
+
+def test_coarser_slices_look_alike():
+    with (
+        closing(make("DistractingDMC-cheetah-run-v0", distraction=None)) as fine,
+        closing(make("DistractingDMC-cheetah-run-v0", distraction=None, slices=12)) as coarse,
+    ):
+        assert coarse.unwrapped.physics.model.ptr.vis.quality.numslices == 12
+        a, _ = fine.reset(seed=2)
+        b, _ = coarse.reset(seed=2)
+        diff = np.abs(a.astype(int) - b)
+        assert 0 < diff.mean() < 2.0  # a few edge pixels move
+
+
+def _rollout(env: gym.Env, seed: int, steps: int) -> tuple[list[np.ndarray], list[str]]:
+    obs, info = env.reset(seed=seed)
+    env.action_space.seed(seed)
+    frames, names = [obs], [info["video"]]
+    for _ in range(steps):
+        obs, _, _, _, info = env.step(env.action_space.sample())
+        frames.append(obs)
+        names.append(info["video"])
+    return frames, names
+
+
+def test_seeding_reproduces_frames_and_backgrounds():
+    kwargs = dict(distraction="hard", protocol="dcs", videos="test")
+    with (
+        closing(make("DistractingDMC-finger-spin-v0", **kwargs)) as a,
+        closing(make("DistractingDMC-finger-spin-v0", **kwargs)) as b,
+    ):
+        frames_a, names_a = _rollout(a, seed=3, steps=5)
+        # Interleaved in one thread (as in a DummyVecEnv): each env renders into its own context.
+        obs_b, info_b = b.reset(seed=3)
+        b.action_space.seed(3)
+        frames_c, _ = _rollout(a, seed=4, steps=0)
+        np.testing.assert_array_equal(obs_b, frames_a[0])
+        assert info_b["video"] == names_a[0]
+        for i in range(5):
+            obs_b, _, _, _, info_b = b.step(b.action_space.sample())
+            np.testing.assert_array_equal(obs_b, frames_a[i + 1])
+            assert info_b["video"] == names_a[i + 1]
+            a.step(a.action_space.sample())
+        assert not np.array_equal(frames_c[0], frames_a[0])
+        # Different seeds pick different videos over a few resets (12 test videos).
+        seen = {a.reset(seed=s)[1]["video"] for s in range(8)}
+        assert len(seen) > 1
+
+
+def test_dm_control_rendering_is_unaffected_by_our_renders():
+    """dm_control tracks the current OpenGL context per thread: our renders must go through it, or its
+    physics.render would draw into our context."""
+    reference = suite.load("cartpole", "swingup", task_kwargs={"random": 0})
+    reference.reset()
+    before = reference.physics.render(64, 64, camera_id=0)
+    with closing(make("DistractingDMC-cartpole-swingup-v0")) as env:
+        env.reset(seed=0)
+        env.step(env.action_space.sample())
+        after = reference.physics.render(64, 64, camera_id=0)
+        obs, *_ = env.step(env.action_space.sample())
+        np.testing.assert_array_equal(after, before)
+        # ... and the physics of our env can be rendered by dm_control too (at most its buffer's size).
+        frame = env.unwrapped.physics.render(84, 84, camera_id=0)
+        assert frame.shape == (84, 84, 3) and frame.std() > 1
+        obs_again, *_ = env.step(env.action_space.sample())
+        assert obs_again.std() > 1 and not np.array_equal(obs_again[6:9], obs[6:9])
+
+
+# ----------------------------------------------------------------------------------------- distractions
+def _segmentation(env: DistractingDMCEnv) -> np.ndarray:
+    """Per pixel of the env's last frame, by MuJoCo's segmentation rendering (flat id colours, as
+    ``mujoco.Renderer`` does it, here through the env's own contexts): the geom id, -2 for another object
+    (a tendon, a site), -1 for nothing."""
+    renderer = FrameRenderer(env.physics, env.size, env.size, env.camera_id, shadows=False)
+    try:
+        scene = renderer.update_scene(env.physics.data.ptr, skybox=False)
+        for ours, theirs in zip(env.scene.camera, scene.camera, strict=True):
+            theirs.pos[:], theirs.forward[:], theirs.up[:] = ours.pos, ours.forward, ours.up
+        scene.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = True
+        scene.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = True
+        rgb = renderer.render(with_depth=False).astype(np.int64)
+    finally:
+        renderer.close()
+    segid = rgb[:, :, 0] + 256 * rgb[:, :, 1] + 65536 * rgb[:, :, 2] - 1
+    ids = np.full(segid.shape, -1, np.int64)
+    for sid in np.unique(segid[segid >= 0]):
+        geom = scene.geoms[int(sid)]
+        ids[segid == sid] = geom.objid if geom.objtype == mujoco.mjtObj.mjOBJ_GEOM else -2
+    return ids
+
+
+def _frames_over_black_and_white(env: DistractingDMCEnv) -> tuple[np.ndarray, np.ndarray]:
+    """The env's current frame rendered by MuJoCo over a black background (skybox off) and over a white
+    skybox (haze off), same camera: where the floor shows, the difference is what OpenGL lets through."""
+    renderer, model = env._renderer, env.physics.model.ptr
+    frames = []
+    for white in (False, True):
+        if white:
+            skybox = int(np.flatnonzero(model.tex_type == mujoco.mjtTexture.mjTEXTURE_SKYBOX)[0])
+            start = model.tex_adr[skybox]
+            size = model.tex_width[skybox] * model.tex_height[skybox] * model.tex_nchannel[skybox]
+            model.tex_data[start : start + size] = 255
+            renderer.upload_texture(skybox)
+        scene = renderer.update_scene(env.physics.data.ptr, skybox=white)
+        scene.flags[mujoco.mjtRndFlag.mjRND_HAZE] = False
+        if env.camera_distraction is not None:
+            env.camera_distraction.apply(scene)
+        frames.append(renderer.render(with_depth=False).astype(float))
+    return frames[0], frames[1]
+
+
+@pytest.mark.parametrize("domain_task", ["cartpole-swingup", "walker-walk", "reacher-easy", "ball_in_cup-catch"])
+def test_body_is_not_painted_over(domain_task):
+    """With and without the video, the body's pixels are identical; the sky is the video frame exactly and
+    the floor is the floor blended over the video with the domain's alpha."""
+    env_id = f"DistractingDMC-{domain_task}-v0"
+    kwargs = dict(distraction="hard", camera=True, colour=True, videos="test")
+    with (
+        closing(make(env_id, background=True, **kwargs)) as with_bg,
+        closing(make(env_id, background=False, **kwargs)) as without_bg,
+    ):
+        a, b = with_bg.unwrapped, without_bg.unwrapped
+        obs_a, _ = a.reset(seed=11)
+        obs_b, _ = b.reset(seed=11)
+        for _ in range(3):
+            action = a.action_space.sample()
+            obs_a, *_ = a.step(action)
+            obs_b, *_ = b.step(action)
+        img_a, img_b = obs_a[6:9].transpose(1, 2, 0), obs_b[6:9].transpose(1, 2, 0)
+        ids = _segmentation(a)
+        model = a.physics.model.ptr
+        grid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_MATERIAL, "grid")
+        floor_ids = np.flatnonzero(model.geom_matid == grid)
+        floor = np.isin(ids, floor_ids)
+        body = (ids != -1) & ~floor  # every other geom (arena walls included), tendons and sites
+        assert body.sum() > 20, "the body should be in view"
+        np.testing.assert_array_equal(img_a[body], img_b[body])
+
+        video = a.background_frame
+        sky = ids == -1
+        np.testing.assert_array_equal(img_a[sky], video[sky])
+        # Floor pixels with only sky behind them: exactly what OpenGL blends over a background, measured
+        # with a black and a white sky (MuJoCo draws a transparent plane twice: (1 - alpha)^2 shows through).
+        alpha = ground_plane_alpha(a.domain)
+        if floor.any():
+            over_black, over_white = _frames_over_black_and_white(a)
+            through = (over_white[floor] - over_black[floor]) / 255.0
+            assert np.abs(through - (1 - alpha) ** 2).max() <= 3 / 255  # 8-bit rounding, two passes
+            expected = over_black[floor] + through * video[floor]
+            assert np.abs(img_a[floor] - expected).max() <= 3.0
+        assert sky.any() or (floor.any() and alpha < 1.0), "some background should show"
+
+
+def test_train_and_test_backgrounds_are_disjoint_on_rendered_frames():
+    train_frames = np.concatenate(V.resized_videos("train", (84, 84), num_videos=2))
+    test_frames = np.concatenate(V.resized_videos("test", (84, 84)))
+    for split, own, other in (("train", train_frames, test_frames), ("test", test_frames, train_frames)):
+        with closing(make("DistractingDMC-reacher-easy-v0", videos=split)) as env:
+            u = env.unwrapped
+            for seed in range(3):
+                obs, info = env.reset(seed=seed)
+                for _ in range(2):
+                    obs, _, _, _, info = env.step(env.action_space.sample())
+                ids = _segmentation(u)
+                sky = ids == -1
+                assert sky.sum() > 1000  # reacher: transparent floor, the video fills the view
+                pixels = obs[6:9].transpose(1, 2, 0)[sky]
+                assert any(np.array_equal(f[sky], pixels) for f in own), f"{split}: not a frame of its split"
+                assert not any(np.array_equal(f[sky], pixels) for f in other), f"{split}: a frame of the other"
+                names = {s.name for s in V.list_videos(split, num_videos=2 if split == "train" else None)}
+                assert info["video"] in names
+
+
+def test_static_background_keeps_one_frame_and_dynamic_moves():
+    with closing(make("DistractingDMC-reacher-easy-v0", dynamic=False, videos="test")) as env:
+        env.reset(seed=0)
+        first = env.unwrapped.background_frame.copy()
+        for _ in range(3):
+            env.step(env.action_space.sample())
+        np.testing.assert_array_equal(env.unwrapped.background_frame, first)
+    with closing(make("DistractingDMC-reacher-easy-v0", dynamic=True, videos="test")) as env:
+        env.reset(seed=0)
+        index = env.unwrapped.background.frame_index
+        env.step(env.action_space.sample())
+        assert abs(env.unwrapped.background.frame_index - index) == 4  # one frame per physics step
+        assert env.unwrapped.camera_distraction is None and env.unwrapped.colour_distraction is None
+
+
+def test_protocols_and_difficulty_resolution():
+    with closing(make("DistractingDMC-cheetah-run-v0")) as env:
+        u = env.unwrapped
+        assert u.background is not None and u.camera_distraction is None and u.colour_distraction is None
+        assert u.background.names == [s.name for s in V.list_videos("train", num_videos=2)]
+    with closing(make("DistractingDMC-cheetah-run-v0", videos="test")) as env:
+        assert env.unwrapped.background.names == [s.name for s in V.list_videos("test")]
+    with closing(make("DistractingDMC-cheetah-run-v0", protocol="dcs", distraction="easy", videos="test")) as env:
+        u = env.unwrapped
+        assert len(u.background.names) == 4 and u.scale == 0.1
+        assert u.camera_distraction.params.horizontal_delta == pytest.approx(math.pi / 2 * 0.1)
+        assert u.colour_distraction.params.max_delta == pytest.approx(0.1)
+    with closing(make("DistractingDMC-cheetah-run-v0", protocol="dcs", distraction="medium", videos="test")) as env:
+        assert len(env.unwrapped.background.names) == 8
+    with (
+        pytest.warns(UserWarning, match="fewer than the 8"),
+        closing(make("DistractingDMC-cheetah-run-v0", protocol="dcs", distraction="medium", videos="train")) as env,
+    ):
+        assert len(env.unwrapped.background.names) == len(V.list_videos("train"))
+    with closing(make("DistractingDMC-cheetah-run-v0", distraction=None)) as env:
+        u = env.unwrapped
+        assert u.background is None and u.camera_distraction is None and u.colour_distraction is None
+
+
+def test_davis_directory_drives_the_env(tmp_path, monkeypatch):
+    from tests.test_videos import make_fake_davis
+
+    monkeypatch.setenv("SB3_DSR_CACHE", str(tmp_path / "cache"))
+    davis = make_fake_davis(tmp_path / "davis", train=2, val=30)
+    with closing(make("DistractingDMC-reacher-easy-v0", davis_dir=davis)) as env:
+        _, info = env.reset(seed=0)
+        assert env.unwrapped.background.names == ["bear", "bmx-bumps"] and info["video"] in ("bear", "bmx-bumps")
+    monkeypatch.setenv("DAVIS_DIR", str(davis))
+    with closing(make("DistractingDMC-reacher-easy-v0", videos="test")) as env:
+        _, info = env.reset(seed=0)
+        assert len(env.unwrapped.background.names) == 30 and info["video"] in V.DAVIS17_VALIDATION_VIDEOS
+    monkeypatch.setenv("DAVIS_DIR", str(tmp_path / "missing"))
+    with pytest.raises(FileNotFoundError, match="missing.*does not exist"):
+        make("DistractingDMC-reacher-easy-v0")
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "error", "match"),
+    [
+        (dict(distraction="extreme"), ValueError, "Unknown difficulty 'extreme'"),
+        (dict(distraction=1.5), ValueError, "out of range"),
+        (dict(distraction=None, camera=True), ValueError, "distraction=None is the clean task"),
+        (dict(videos="val"), ValueError, "videos='val' is not a split"),
+        (dict(protocol="stone"), ValueError, "protocol='stone'"),
+        (dict(action_repeat=0), ValueError, "action_repeat=0 is out of range"),
+        (dict(size=8), ValueError, "size=8 is out of range"),
+        (dict(frame_stack=2.5), TypeError, "frame_stack must be an int"),
+        (dict(camera_id=7), ValueError, "camera_id=7 is out of range"),
+        (dict(num_videos=99), ValueError, "num_videos=99 is out of range"),
+        (dict(render_mode="human"), ValueError, "render_mode='human'"),
+        (dict(slices=2), ValueError, "slices=2 is out of range"),
+    ],
+)
+def test_bad_options_raise_clear_errors(kwargs, error, match):
+    with pytest.raises(error, match=match):
+        DistractingDMCEnv("cartpole", "swingup", **kwargs)
+
+
+def test_unknown_task_lists_what_exists():
+    with pytest.raises(ValueError, match=r"'cheetah'-'fly'.*registered: reacher-easy.*cheetah: run"):
+        DistractingDMCEnv("cheetah", "fly")
+    with pytest.raises(gym.error.Error):
+        gym.make("DistractingDMC-cheetah-fly-v0")
+
+
+# --------------------------------------------------------------------------------- distraction components
+def _elevation(v: np.ndarray) -> float:
+    return math.asin(v[2] / np.linalg.norm(v))
+
+
+def _pose_after(distraction: CameraDistraction, offset, roll=0.0):
+    distraction.offset = np.asarray(offset, float)
+    distraction.roll = roll
+    return distraction.perturb(POS, FORWARD, UP)
+
+
+POS = np.array([0.0, -3.0, 1.0])
+FORWARD = np.array([0.0, 3.0, -1.0]) / math.sqrt(10.0)
+UP = np.cross(np.cross(FORWARD, [0.0, 0.0, 1.0]), FORWARD)
+UP /= np.linalg.norm(UP)
+
+
+def test_camera_perturbation_geometry():
+    cam = CameraDistraction(camera_params("cheetah", 0.3, dynamic=False))
+    cam.reset(np.random.default_rng(0), distance=math.sqrt(10.0), base_elevation=_elevation(-FORWARD))
+    centre = POS + math.sqrt(10.0) * FORWARD  # the origin
+    np.testing.assert_allclose(centre, 0.0, atol=1e-12)
+    pos, fwd, up = _pose_after(cam, [0.0, 0.0, 1.0])
+    np.testing.assert_allclose(pos, POS, atol=1e-12)
+    np.testing.assert_allclose(fwd, FORWARD, atol=1e-12)
+    np.testing.assert_allclose(up, UP, atol=1e-12)
+    # Azimuth: rotation about the vertical through the centre by exactly that angle.
+    pos, fwd, _ = _pose_after(cam, [0.3, 0.0, 1.0])
+    before, after = math.atan2(POS[1], POS[0]), math.atan2(pos[1], pos[0])
+    assert after - before == pytest.approx(0.3)
+    assert pos[2] == pytest.approx(POS[2]) and np.linalg.norm(pos) == pytest.approx(np.linalg.norm(POS))
+    np.testing.assert_allclose(fwd, -pos / np.linalg.norm(pos), atol=1e-12)  # still looks at the centre
+    # Elevation: up by exactly the angle, same distance.
+    pos, fwd, up = _pose_after(cam, [0.0, 0.2, 1.0])
+    assert _elevation(pos) == pytest.approx(_elevation(POS) + 0.2)
+    assert np.linalg.norm(pos) == pytest.approx(math.sqrt(10.0))
+    assert np.dot(up, fwd) == pytest.approx(0.0, abs=1e-12)
+    # Zoom scales the distance; roll turns the up vector about the viewing axis by the angle.
+    pos, _, _ = _pose_after(cam, [0.0, 0.0, 1.3])
+    assert np.linalg.norm(pos) == pytest.approx(1.3 * math.sqrt(10.0))
+    _, fwd, up = _pose_after(cam, [0.0, 0.0, 1.0], roll=0.25)
+    assert math.atan2(np.dot(np.cross(UP, up), fwd), np.dot(UP, up)) == pytest.approx(0.25)
+
+
+def test_camera_random_walk_stays_in_range():
+    params = camera_params("walker", 0.3, dynamic=True)
+    cam = CameraDistraction(params)
+    rng = np.random.default_rng(1)
+    base = 0.1
+    cam.reset(rng, distance=2.0, base_elevation=base)
+    start = cam.offset.copy()
+    lo = np.array([-params.horizontal_delta, max(-params.vertical_delta, -base), 1 - params.max_zoom_in])
+    hi = np.array([params.horizontal_delta, params.vertical_delta, 1 + params.max_zoom_out])
+    assert np.all(start >= lo) and np.all(start <= hi)
+    for _ in range(500):
+        cam.step(rng, 4)
+        assert np.all(cam.offset >= lo - 1e-12) and np.all(cam.offset <= hi + 1e-12)
+        assert abs(cam.roll) <= params.roll_delta + 1e-12
+        assert np.linalg.norm(cam.velocity) <= params.max_vel + 1e-12
+    assert np.abs(cam.offset - start).max() > 0.05  # it moved
+    static = CameraDistraction(camera_params("walker", 0.3, dynamic=False))
+    static.reset(rng, 2.0, base)
+    before = static.offset.copy()
+    static.step(rng, 10)
+    np.testing.assert_array_equal(static.offset, before)
+
+
+def test_colour_distraction_ranges():
+    rgba = np.array([[0.7, 0.5, 0.3, 1.0], [0.05, 0.95, 0.5, 0.3]])
+    original = rgba.copy()
+    colour = ColourDistraction(rgba, colour_params(0.2, dynamic=True))
+    rng = np.random.default_rng(0)
+    lo, hi = np.clip(original[:, :3] - 0.2, 0, 1), np.clip(original[:, :3] + 0.2, 0, 1)
+    colour.reset(rng)
+    first = rgba[:, :3].copy()
+    assert np.all(first >= lo) and np.all(first <= hi) and not np.allclose(first, original[:, :3])
+    for _ in range(200):
+        colour.step(rng, 2)
+        assert np.all(rgba[:, :3] >= lo - 1e-12) and np.all(rgba[:, :3] <= hi + 1e-12)
+    np.testing.assert_array_equal(rgba[:, 3], original[:, 3])  # alpha kept
+    assert not np.allclose(rgba[:, :3], first)
+    colour.restore()
+    np.testing.assert_array_equal(rgba, original)
+
+
+def test_video_bounces_at_the_ends():
+    video = np.zeros((4, 2, 2, 3), np.uint8)
+    bg = VideoBackground({(2, 2): [video]}, ["v"], floor_alpha=0.3, dynamic=True)
+    bg.frame_index, bg.direction = 2, 1
+    seen = []
+    for _ in range(8):
+        bg.step(1)
+        seen.append(bg.frame_index)
+    assert seen == [3, 2, 1, 0, 1, 2, 3, 2]  # ping-pong over 0..3
+    bg.frame_index, bg.direction = 1, -1
+    bg.step(5)
+    assert bg.frame_index == 2  # 0, 1, 2, 3, 2
+
+
+@pytest.mark.parametrize(("alpha", "weight"), [(0.0, None), (0.3, None), (0.3, 0.49), (1.0, None)])
+def test_composite_against_float_formula(alpha, weight):
+    rng = np.random.default_rng(0)
+    h, w = 6, 7
+    opacity = 1.0 - (1.0 - alpha if weight is None else weight)  # of the floor, as drawn over black
+    video = rng.integers(0, 256, size=(1, h, w, 3), dtype=np.uint8)
+    floor_colour = rng.integers(30, 256, size=(h, w, 3))
+    body = rng.integers(0, 256, size=(h, w, 3), dtype=np.uint8)
+    kind = rng.integers(0, 3, size=(h, w))  # 0 sky, 1 transparent floor over sky, 2 opaque body
+    depth = np.where(kind == 2, 0.9, 1.0).astype(np.float32)
+    if alpha >= 1.0:
+        depth[kind == 1] = 0.95  # an opaque floor writes depth like any opaque geom
+    frame = np.zeros((h, w, 3), np.uint8)
+    floor_px = kind == 1
+    frame[floor_px] = np.round(opacity * floor_colour[floor_px]).astype(np.uint8)  # floor blended over black
+    frame[kind == 2] = body[kind == 2]
+    bg = VideoBackground({(h, w): [video]}, ["v"], floor_alpha=alpha, dynamic=False, floor_video_weight=weight)
+    out = bg.composite(frame, depth)
+    assert out is frame
+    np.testing.assert_array_equal(frame[kind == 2], body[kind == 2])
+    sky = (kind == 0) | (floor_px & (np.round(opacity * floor_colour) == 0).all(axis=2))
+    np.testing.assert_array_equal(frame[sky], video[0][sky])
+    blended = floor_px & ~sky
+    expected = opacity * floor_colour[blended] + (1 - opacity) * video[0][blended].astype(float)
+    assert np.all(np.abs(frame[blended] - expected) <= 1.0)
+
+
+def test_floor_video_weight_matches_mujoco_double_drawing():
+    """MuJoCo draws a transparent plane twice: the video shows through with weight (1 - alpha)^2."""
+    assert floor_video_weight(0.3) == pytest.approx(0.7**2, abs=0.005)
+    assert floor_video_weight(0.5) == pytest.approx(0.5**2, abs=0.005)
+    assert floor_video_weight(0.0) == 1.0 and floor_video_weight(1.0) == 0.0
+
+
+def test_package_exports():
+    assert envs.dmc_env_id("walker", "walk") == "DistractingDMC-walker-walk-v0"
+    assert set(DMC_TASKS.values()) <= {2, 4, 8} and DMC_TASKS[("cartpole", "swingup")] == 8
