@@ -101,8 +101,10 @@ class DrQDSR(DrQ):
         for _ in range(gradient_steps):
             # The authors' code runs two full minibatch updates per agent step ("reference" preset).
             for _ in range(self.dsr_config.minibatches_per_step):
+                # contiguous=False: overlapping views of each window's distinct frames, half the copying;
+                # the step only reads them (shifts and casts make new tensors).
                 windows = self.replay_buffer.sample_windows(
-                    batch_size, self.dsr_config.window_length, env=self._vec_normalize_env
+                    batch_size, self.dsr_config.window_length, env=self._vec_normalize_env, contiguous=False
                 )
                 self._drq_dsr_step(windows, stats)
             self._n_updates += 1
