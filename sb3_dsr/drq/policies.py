@@ -106,6 +106,7 @@ class PixelEncoder(BaseFeaturesExtractor):
         self.use_tanh = use_tanh
         self.precision = precision
         self.channels_last = channels_last
+        self._autocast_dtypes: dict[str, th.dtype | None] = {}  # resolved once per device type
         self.apply(orthogonal_init)
         if channels_last:
             self.convs.to(memory_format=th.channels_last)
@@ -124,7 +125,10 @@ class PixelEncoder(BaseFeaturesExtractor):
         return x.to(dtype)
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
-        autocast_dtype = resolve_autocast_dtype(self.precision, observations.device)
+        device_type = observations.device.type
+        if device_type not in self._autocast_dtypes:
+            self._autocast_dtypes[device_type] = resolve_autocast_dtype(self.precision, observations.device)
+        autocast_dtype = self._autocast_dtypes[device_type]
         x = self.scale_input(observations, autocast_dtype or th.float32)
         with th.autocast(x.device.type, dtype=autocast_dtype or th.float32, enabled=autocast_dtype is not None):
             h = self.projection(self.convs(x).flatten(1))

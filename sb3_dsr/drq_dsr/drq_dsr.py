@@ -4,19 +4,17 @@ from __future__ import annotations
 
 import copy
 from collections import defaultdict
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar
 
 import torch as th
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
+from stable_baselines3.common.type_aliases import GymEnv
 
 from sb3_dsr.buffers import WindowSamples
 from sb3_dsr.drq.drq import DrQ, raise_if_not_finite
 from sb3_dsr.drq.policies import CnnPolicy, DrQActor, DrQPolicy
 from sb3_dsr.drq_dsr.config import DSRConfig
 from sb3_dsr.drq_dsr.losses import DSRHeads, adaptive_factor, check_finite, compute_loss
-
-SelfDrQDSR = TypeVar("SelfDrQDSR", bound="DrQDSR")
 
 
 class DrQDSR(DrQ):
@@ -185,24 +183,6 @@ class DrQDSR(DrQ):
             self._actor_and_temperature_step(latent_obs[:batch].detach(), ent_coef, stats)
             raise_if_not_finite({"actor_loss": stats["actor_loss"][-1]}, self._n_updates, type(self).__name__)
         self._update_target_if_due()
-
-    def learn(
-        self: SelfDrQDSR,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        log_interval: int = 4,
-        tb_log_name: str = "DrQDSR",
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-    ) -> SelfDrQDSR:
-        return super().learn(
-            total_timesteps=total_timesteps,
-            callback=callback,
-            log_interval=log_interval,
-            tb_log_name=tb_log_name,
-            reset_num_timesteps=reset_num_timesteps,
-            progress_bar=progress_bar,
-        )
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "dsr_heads", "dsr_optimizer", "previous_actor"]
