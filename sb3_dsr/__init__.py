@@ -7,7 +7,9 @@ load only when a name is first used.
 from __future__ import annotations
 
 import importlib
-from typing import TYPE_CHECKING, Any
+
+# Not ``typing.TYPE_CHECKING``: importing typing would cost every interpreter start through the rl-zoo3 hook.
+TYPE_CHECKING = False
 
 __version__ = "0.1.0"
 
@@ -37,6 +39,8 @@ __all__ = [
 ]
 
 if TYPE_CHECKING:
+    from typing import Any
+
     from sb3_dsr.augmentations import random_shift
     from sb3_dsr.buffers import SequenceReplayBuffer, WindowSamples
     from sb3_dsr.drq.drq import DrQ

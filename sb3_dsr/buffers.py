@@ -338,6 +338,29 @@ class SequenceReplayBuffer(ReplayBuffer):
             self._has_prev[:] = False
             self._episode_counter[:] = 0
 
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickle only what was written: a checkpoint of a partly filled buffer is as small as its contents."""
+        state = self.__dict__.copy()
+        if self._allocated:
+            n_frames = min(int(self._next_frame_id), self.frame_capacity)
+            n_rows = self.buffer_size if self.full else self.pos
+            for name in self._array_names():
+                array = state[name]
+                state[name] = array[:n_frames] if name == "frames" else array[:n_rows]
+            state["_pickled_full_shapes"] = {name: (shape, dtype) for name, (shape, dtype) in self._specs().items()}
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        full_shapes = state.pop("_pickled_full_shapes", None)
+        self.__dict__.update(state)
+        if full_shapes is None:
+            return
+        for name, (shape, dtype) in full_shapes.items():
+            stored = getattr(self, name)
+            array = np.zeros(shape, dtype=dtype)  # lazily backed by the OS: untouched pages cost nothing
+            array[: len(stored)] = stored
+            setattr(self, name, array)
+
     def reset(self) -> None:
         """Empty the buffer. Allocated arrays are kept and reused."""
         super().reset()

@@ -479,6 +479,22 @@ def test_pickle_round_trip_and_continuation() -> None:
     check_transitions(recorder, restored.sample(300))
 
 
+def test_pickle_of_a_partly_filled_buffer_holds_only_its_contents() -> None:
+    buffer = make_buffer(2, 2000)
+    recorder = Recorder(2, p_terminate=0.1)
+    recorder.run(buffer, 40)
+    payload = pickle.dumps(buffer)
+    written = buffer.frames_stored * buffer.frames[0].nbytes
+    assert len(payload) < 2 * written + 100_000 < buffer.nbytes / 10
+    restored = pickle.loads(payload)
+    assert restored.nbytes == buffer.nbytes
+    for name in ("frames", "obs_frame_ids", "next_obs_frame_ids", "actions", "rewards", "episode_ids"):
+        np.testing.assert_array_equal(getattr(restored, name), getattr(buffer, name))
+    recorder.run(Tee(buffer, restored), 10)
+    np.testing.assert_array_equal(restored.frames, buffer.frames)
+    check_transitions(recorder, restored.sample(200))
+
+
 class Tee:
     """Adds every transition to several buffers."""
 

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import io
 import os
 import pathlib
 from collections import defaultdict
+from collections.abc import Iterator
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -35,15 +37,23 @@ def raise_if_not_finite(values: dict[str, float], step: int, algorithm: str) -> 
             )
 
 
-def atomic_write_bytes(path: pathlib.Path, payload: bytes) -> None:
-    """Write ``payload`` to ``path`` through a temporary file and an atomic rename: a crash never leaves half a file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "wb") as file:
-        file.write(payload)
-        file.flush()
-        os.fsync(file.fileno())
-    os.replace(tmp, path)
+@contextlib.contextmanager
+def atomic_path(path: str | pathlib.Path, suffix: str) -> Iterator[pathlib.Path]:
+    """Yield a temporary path beside ``path`` (``suffix`` added if it has none); on success, fsync it and
+    rename it over the target in one atomic step, so that a crash never leaves half a file. The payload is
+    streamed to disk, never held twice in memory."""
+    target = pathlib.Path(path)
+    if target.suffix == "":
+        target = target.with_suffix(suffix)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = target.with_name(f".{target.name}.tmp-{os.getpid()}{suffix}")
+    try:
+        yield tmp
+        with open(tmp, "rb") as file:
+            os.fsync(file.fileno())
+        os.replace(tmp, target)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 class DrQ(SAC):
@@ -317,20 +327,12 @@ class DrQ(SAC):
         if not isinstance(path, (str, pathlib.Path)):
             super().save(path, exclude=exclude, include=include)
             return
-        target = pathlib.Path(path)
-        if target.suffix == "":
-            target = target.with_suffix(".zip")
-        buffer = io.BytesIO()
-        super().save(buffer, exclude=exclude, include=include)
-        atomic_write_bytes(target, buffer.getvalue())
+        with atomic_path(path, ".zip") as tmp:
+            super().save(tmp, exclude=exclude, include=include)
 
     def save_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
         if not isinstance(path, (str, pathlib.Path)):
             super().save_replay_buffer(path)
             return
-        target = pathlib.Path(path)
-        if target.suffix == "":
-            target = target.with_suffix(".pkl")
-        buffer = io.BytesIO()
-        super().save_replay_buffer(buffer)
-        atomic_write_bytes(target, buffer.getvalue())
+        with atomic_path(path, ".pkl") as tmp:
+            super().save_replay_buffer(tmp)

@@ -1,0 +1,141 @@
+"""The experiment grids of the paper's tables, as lists of :class:`RunSpec` for ``benchmarks/runner.py``.
+
+======== ================================================================ ==========================
+grid     runs                                                             budget per run
+======== ================================================================ ==========================
+dmc      Table 1: 6 DistractingDMC tasks x 3 seeds x {drq, drq_dsr}       500K frames (the YAML's)
+driving  Table 2: DrivingDistracted-v0 x 3 seeds x {drq, drq_dsr}         400K frames (the YAML's)
+mini     CPU-sized Table 1: reacher-easy x 3 seeds x {drq, drq_dsr}       50K frames, 64x64 frames,
+                                                                          batch 32 (about 2 h, 2 cores)
+smoke    reacher-easy x 2 seeds x {drq, drq_dsr}, as mini               12K frames (~30 min, 1 core)
+======== ================================================================ ==========================
+
+Every run uses the project's hyperparameters (``hyperparams/<algo>.yml``, the paper's Table A1);
+a grid only adds a checkpoint interval and, for the CPU-sized grids, overrides that say what they shrink.
+More algorithms join the grids by being added to :data:`ALGOS` once they have a YAML file.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+__all__ = ["ALGOS", "DMC_ACTION_REPEAT", "GRIDS", "TABLE1_TASKS", "RunSpec", "grid"]
+
+#: The algorithms compared (the paper's CURL and PAD join when they exist).
+ALGOS = ("drq", "drq_dsr")
+#: The six tasks of the paper's Table 1, with their action repeat (envs.DMC_TASKS; SPEC section 2).
+TABLE1_TASKS = ("reacher-easy", "finger-spin", "pendulum-swingup", "hopper-stand", "walker-walk", "walker-stand")
+DMC_ACTION_REPEAT = {
+    "reacher-easy": 4,
+    "finger-spin": 2,
+    "pendulum-swingup": 4,
+    "hopper-stand": 4,
+    "walker-walk": 2,
+    "walker-stand": 4,
+}
+SEEDS = (0, 1, 2)
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One rl-zoo3 training run.
+
+    :param algo: rl-zoo3 algorithm name (``drq``, ``drq_dsr``)
+    :param env: Gymnasium ID
+    :param seed: random seed
+    :param n_timesteps: agent steps (``None``: the YAML's ``n_timesteps``)
+    :param save_freq: agent steps between resumable checkpoints
+    :param args: further ``rl_zoo3.train`` arguments, e.g. ``("-params", "batch_size:32")``
+    """
+
+    algo: str
+    env: str
+    seed: int
+    n_timesteps: int | None = None
+    save_freq: int = 10_000
+    args: tuple[str, ...] = field(default_factory=tuple)
+
+    @property
+    def name(self) -> str:
+        return f"{self.algo}/{self.env}/seed_{self.seed}"
+
+    def to_dict(self) -> dict[str, Any]:
+        payload = asdict(self)
+        payload["args"] = list(self.args)
+        return payload
+
+
+def dmc_env(task: str) -> str:
+    return f"DistractingDMC-{task}-v0"
+
+
+def _dmc(tasks: tuple[str, ...], seeds: tuple[int, ...], frames_per_checkpoint: int = 50_000) -> list[RunSpec]:
+    return [
+        RunSpec(algo, dmc_env(task), seed, save_freq=frames_per_checkpoint // DMC_ACTION_REPEAT[task])
+        for task in tasks
+        for seed in seeds
+        for algo in ALGOS
+    ]
+
+
+def dmc_grid() -> list[RunSpec]:
+    """Table 1: 6 tasks x 3 seeds x {drq, drq_dsr}, 500K frames, eval every 10K frames on unseen videos."""
+    return _dmc(TABLE1_TASKS, SEEDS)
+
+
+def driving_grid() -> list[RunSpec]:
+    """Table 2: DrivingDistracted-v0, 3 seeds x {drq, drq_dsr}, 400K frames."""
+    return [RunSpec(algo, "DrivingDistracted-v0", seed, save_freq=50_000) for seed in SEEDS for algo in ALGOS]
+
+
+#: What ``mini`` changes from Table A1 to fit about 2 hours on 2 CPU cores (see the README section).
+MINI_OVERRIDES = (
+    "--env-kwargs", "action_repeat:4", "size:64", "distraction:'hard'", "protocol:'paper'", "videos:'train'",
+    "-params", "batch_size:32",
+)  # fmt: skip
+MINI_FRAMES = 50_000
+
+
+def mini_grid() -> list[RunSpec]:
+    """reacher-easy, 3 seeds x {drq, drq_dsr}, 50K frames (12.5K agent steps) at 64x64 and batch 32.
+
+    Everything else is Table A1 (lr, temperature, replay, networks, DSR's c and T, K=M=2); the evaluation
+    is the paper's: every 10K frames, 10 episodes, the unseen test videos (at 64x64 too). DrQDSR runs are
+    listed first so that the longest runs start first when two run side by side.
+    """
+    steps = MINI_FRAMES // DMC_ACTION_REPEAT["reacher-easy"]
+    runs = [
+        RunSpec(algo, dmc_env("reacher-easy"), seed, n_timesteps=steps, save_freq=2_500, args=MINI_OVERRIDES)
+        for algo in ("drq_dsr", "drq")
+        for seed in SEEDS
+    ]
+    return runs
+
+
+SMOKE_OVERRIDES = (
+    "--env-kwargs", "action_repeat:4", "size:64", "distraction:'hard'", "protocol:'paper'", "videos:'train'",
+    "-params", "batch_size:32",
+    "--eval-freq", "500", "--eval-episodes", "5",
+)  # fmt: skip
+
+
+def smoke_grid() -> list[RunSpec]:
+    """About half an hour on one core: reacher-easy, 2 seeds x {drq, drq_dsr}, 12K frames (3K agent steps),
+    evaluated every 2K frames (5 episodes); the mini grid's settings otherwise. Shows the pipeline end to
+    end (the README's example report comes from it), not which algorithm is better."""
+    return [
+        RunSpec(algo, dmc_env("reacher-easy"), seed, n_timesteps=3_000, save_freq=1_000, args=SMOKE_OVERRIDES)
+        for algo in ("drq_dsr", "drq")
+        for seed in (0, 1)
+    ]
+
+
+GRIDS = {"dmc": dmc_grid, "driving": driving_grid, "mini": mini_grid, "smoke": smoke_grid}
+
+
+def grid(name: str) -> list[RunSpec]:
+    """The runs of grid ``name`` (one of :data:`GRIDS`)."""
+    if name not in GRIDS:
+        raise ValueError(f"Unknown grid {name!r}: choose one of {sorted(GRIDS)}.")
+    return GRIDS[name]()

@@ -1,0 +1,441 @@
+"""Markdown tables and learning curves from rl-zoo3 logs: per task and algorithm, and aggregated with rliable.
+
+    python benchmarks/report.py LOGDIR [LOGDIR ...] [--out reports/NAME] [--reps 50000]
+
+Reads every rl-zoo3 run directory below the LOGDIRs (``<algo>/<env>_<id>/evaluations.npz``, with the
+seed and env kwargs from sb3-dsr's ``sb3_dsr_run.json`` or rl-zoo3's ``<env>/args.yml``) and writes into
+``--out``:
+
+* ``report.md``: per task and algorithm the mean and standard error over seeds of the best evaluation
+  (the paper's Table 1 number: best mean return over the evaluations) and of the final evaluation; for
+  tasks with per-episode metrics (``metric_*`` arrays, e.g. the driving task's Table 2 columns) the same
+  columns at the final evaluation; then, per suite, the interquartile mean (IQM) over tasks x seeds
+  with a 95% stratified-bootstrap interval (rliable), of returns divided by 1000 for DistractingDMC
+  (its maximum return) and of raw returns otherwise;
+* ``learning_curves.png`` (every task) and ``curve_<env>.png`` (one per task): evaluation return
+  against environment frames (agent steps x action repeat), mean and standard error over seeds.
+
+Evaluations are those rl-zoo3 made during training (sb3-dsr's YAML: every 10K frames, 10 episodes, on the
+test videos). "Best" numbers pick the best of many noisy evaluations and are optimistic; "final" is not.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+from collections import defaultdict
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "Run",
+    "aggregate_table",
+    "find_runs",
+    "interval_estimate",
+    "mean_and_se",
+    "normalized_score",
+    "plot_curves",
+    "task_table",
+    "write_report",
+]
+
+_RUN_DIR = re.compile(r"^(?P<env>.+)_(?P<id>\d+)$")
+DMC_MAX_RETURN = 1000.0
+
+
+@dataclass
+class Run:
+    """One rl-zoo3 run: its evaluations and what identifies it."""
+
+    path: Path
+    algo: str
+    env: str
+    seed: int | None
+    action_repeat: int
+    timesteps: np.ndarray  # (n_evals,) agent steps
+    returns: np.ndarray  # (n_evals, n_episodes)
+    metrics: dict[str, np.ndarray] = field(default_factory=dict)  # name -> (n_evals, n_episodes)
+
+    @property
+    def frames(self) -> np.ndarray:
+        return self.timesteps * self.action_repeat
+
+    @property
+    def mean_returns(self) -> np.ndarray:
+        return self.returns.mean(axis=1)
+
+    @property
+    def best(self) -> float:
+        return float(self.mean_returns.max())
+
+    @property
+    def final(self) -> float:
+        return float(self.mean_returns[-1])
+
+
+class _ArgsLoader:
+    """Reads rl-zoo3's args.yml (an OrderedDict dump) without constructing arbitrary Python objects."""
+
+    @staticmethod
+    def load(path: Path) -> dict[str, Any]:
+        import yaml
+
+        class Loader(yaml.SafeLoader):
+            pass
+
+        def ordered_dict(loader: yaml.SafeLoader, node: yaml.Node) -> dict[str, Any]:
+            (pairs,) = loader.construct_sequence(node, deep=True)
+            return dict(pairs)
+
+        Loader.add_constructor("tag:yaml.org,2002:python/object/apply:collections.OrderedDict", ordered_dict)
+        Loader.add_multi_constructor("tag:yaml.org,2002:python/", lambda loader, suffix, node: None)
+        with open(path) as file:
+            return yaml.load(file, Loader=Loader) or {}
+
+
+def _default_action_repeat(env: str) -> int:
+    try:
+        from envs import DMC_TASKS
+    except ImportError:
+        return 1
+    match = re.match(r"^DistractingDMC-(?P<domain>.+)-(?P<task>[^-]+)-v\d+$", env)
+    if match is None:
+        return 1
+    return int(DMC_TASKS.get((match["domain"], match["task"]), 4))
+
+
+def load_run(path: Path) -> Run | None:
+    """The run in rl-zoo3 run directory ``path``, or None if it has no evaluations yet."""
+    match = _RUN_DIR.match(path.name)
+    evaluations = path / "evaluations.npz"
+    if match is None or not evaluations.is_file():
+        return None
+    env, algo = match["env"], path.parent.name
+    seed: int | None = None
+    env_kwargs: dict[str, Any] = {}
+    run_file = path / "sb3_dsr_run.json"
+    if run_file.is_file():
+        run = json.loads(run_file.read_text())
+        seed, env_kwargs = run.get("seed"), run.get("env_kwargs") or {}
+    elif (path / env / "args.yml").is_file():
+        args = _ArgsLoader.load(path / env / "args.yml")
+        seed, env_kwargs = args.get("seed"), args.get("env_kwargs") or {}
+    repeat = env_kwargs.get("action_repeat") if isinstance(env_kwargs, dict) else None
+    with np.load(evaluations) as data:
+        timesteps = np.asarray(data["timesteps"], dtype=np.int64)
+        returns = np.asarray(data["results"], dtype=np.float64).reshape(len(timesteps), -1)
+        metrics = {
+            key[len("metric_") :]: np.asarray(data[key], dtype=np.float64).reshape(len(timesteps), -1)
+            for key in data.files
+            if key.startswith("metric_")
+        }
+    if timesteps.size == 0:
+        return None
+    return Run(
+        path=path,
+        algo=algo,
+        env=env,
+        seed=None if seed is None else int(seed),
+        action_repeat=int(repeat) if repeat else _default_action_repeat(env),
+        timesteps=timesteps,
+        returns=returns,
+        metrics=metrics,
+    )
+
+
+def find_runs(roots: Iterable[str | Path]) -> list[Run]:
+    """Every rl-zoo3 run with evaluations below ``roots``, sorted by env, algo, seed."""
+    runs = []
+    for root in roots:
+        for evaluations in sorted(Path(root).rglob("evaluations.npz")):
+            run = load_run(evaluations.parent)
+            if run is not None:
+                runs.append(run)
+    return sorted(runs, key=lambda r: (r.env, r.algo, -1 if r.seed is None else r.seed, str(r.path)))
+
+
+# ------------------------------------------------------------------------------------------------ statistics
+def mean_and_se(values: Sequence[float]) -> tuple[float, float]:
+    """Mean and standard error of the mean (sample std with ddof=1 over sqrt(n); NaN for one value)."""
+    array = np.asarray(values, dtype=np.float64)
+    if array.size == 0:
+        return math.nan, math.nan
+    se = float(array.std(ddof=1) / math.sqrt(array.size)) if array.size > 1 else math.nan
+    return float(array.mean()), se
+
+
+def normalized_score(env: str, value: float | np.ndarray) -> float | np.ndarray:
+    """DistractingDMC returns over 1000 (the suite's maximum); other returns as they are."""
+    return value / DMC_MAX_RETURN if env.startswith("DistractingDMC-") else value
+
+
+def suite(env: str) -> str:
+    return "DistractingDMC" if env.startswith("DistractingDMC-") else env
+
+
+def iqm(scores: np.ndarray) -> float:
+    """Interquartile mean over all runs and tasks (rliable's aggregate_iqm: 25% trimmed mean)."""
+    from rliable import metrics
+
+    return float(metrics.aggregate_iqm(scores))
+
+
+def stratified_bootstrap(scores: np.ndarray, reps: int, seed: int, chunk: int = 5_000) -> tuple[float, float]:
+    """95% percentile interval of the IQM under rliable's stratified bootstrap.
+
+    ``scores`` is (num_runs, num_tasks). Each resample draws, independently for every cell, one of the runs
+    of the same task (rliable's ``StratifiedBootstrap`` with ``task_bootstrap=False``) and takes the IQM of
+    the resampled matrix (``aggregate_iqm``: the 25% trimmed mean of all its values). Resamples are drawn
+    ``chunk`` at a time from ``numpy.random.default_rng(seed)``: rows of shape (chunk, num_runs, num_tasks).
+    """
+    from scipy.stats import trim_mean
+
+    rng = np.random.default_rng(seed)
+    n_runs, n_tasks = scores.shape
+    columns = np.arange(n_tasks)[None, None, :]
+    estimates = []
+    for start in range(0, reps, chunk):
+        size = min(chunk, reps - start)
+        rows = rng.integers(0, n_runs, size=(size, n_runs, n_tasks))
+        estimates.append(trim_mean(scores[rows, columns].reshape(size, -1), 0.25, axis=1))
+    values = np.concatenate(estimates)
+    return float(np.percentile(values, 2.5)), float(np.percentile(values, 97.5))
+
+
+def interval_estimate(scores: np.ndarray, reps: int = 50_000, seed: int = 0) -> tuple[float, float, float, str]:
+    """IQM of ``scores`` (num_runs x num_tasks) and its 95% stratified-bootstrap interval, and the method used.
+
+    Uses ``rliable.library.get_interval_estimates`` when it can be imported; rliable 1.2's library needs
+    ``arch``, whose 7.x fails to import under pandas 3 and whose 8.x rejects rliable's ``random_state``:
+    then the same stratified percentile bootstrap is computed here with ``rliable.metrics.aggregate_iqm``.
+    """
+    point = iqm(scores)
+    try:
+        from rliable import library
+
+        np.random.seed(seed)  # noqa: NPY002 (rliable's StratifiedBootstrap draws from the global state)
+        _, intervals = library.get_interval_estimates(
+            {"x": scores}, lambda s: np.array([iqm(s)]), reps=reps, confidence_interval_size=0.95
+        )
+        low, high = intervals["x"][:, 0]
+        return point, float(low), float(high), "rliable.library.get_interval_estimates"
+    except Exception:  # ImportError, or arch's API change (TypeError)
+        low, high = stratified_bootstrap(scores, reps, seed)
+        return point, low, high, "stratified bootstrap (rliable.metrics.aggregate_iqm; rliable.library unusable)"
+
+
+# --------------------------------------------------------------------------------------------------- tables
+def _fmt(mean: float, se: float, digits: int = 1) -> str:
+    if math.isnan(mean):
+        return "n/a"
+    return f"{mean:.{digits}f}" if math.isnan(se) else f"{mean:.{digits}f} ± {se:.{digits}f}"
+
+
+def _groups(runs: Sequence[Run]) -> dict[tuple[str, str], list[Run]]:
+    groups: dict[tuple[str, str], list[Run]] = defaultdict(list)
+    for run in runs:
+        groups[(run.env, run.algo)].append(run)
+    return dict(sorted(groups.items()))
+
+
+def task_table(runs: Sequence[Run]) -> str:
+    """Markdown: per task and algorithm, best and final evaluation return, mean ± s.e. over seeds."""
+    lines = [
+        "| task | algorithm | seeds | frames (last eval) | best eval return | final eval return |",
+        "|---|---|---|---|---|---|",
+    ]
+    for (env, algo), group in _groups(runs).items():
+        frames = min(int(run.frames[-1]) for run in group)
+        best, final = mean_and_se([r.best for r in group]), mean_and_se([r.final for r in group])
+        lines.append(f"| {env} | {algo} | {len(group)} | {frames:,} | {_fmt(*best)} | {_fmt(*final)} |")
+    return "\n".join(lines)
+
+
+def metrics_table(runs: Sequence[Run]) -> str | None:
+    """Markdown: per-episode metrics (e.g. Table 2's) at the final evaluation, mean ± s.e. over seeds."""
+    with_metrics = [run for run in runs if run.metrics]
+    if not with_metrics:
+        return None
+    names = sorted({name for run in with_metrics for name in run.metrics})
+    lines = [
+        "| task | algorithm | seeds | final eval return | " + " | ".join(names) + " |",
+        "|---|---|---|---|" + "---|" * len(names),
+    ]
+    for (env, algo), group in _groups(with_metrics).items():
+        cells = [
+            _fmt(*mean_and_se([r.metrics[n][-1].mean() for r in group if n in r.metrics]), digits=2) for n in names
+        ]
+        final = _fmt(*mean_and_se([r.final for r in group]))
+        lines.append(f"| {env} | {algo} | {len(group)} | {final} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def score_matrix(runs: Sequence[Run], which: str) -> tuple[np.ndarray, list[str]]:
+    """(num_runs, num_tasks) normalized scores of one algorithm's runs; runs per task cut to the fewest."""
+    by_env: dict[str, list[Run]] = defaultdict(list)
+    for run in runs:
+        by_env[run.env].append(run)
+    envs = sorted(by_env)
+    n = min(len(group) for group in by_env.values())
+    columns = []
+    for env in envs:
+        group = sorted(by_env[env], key=lambda r: -1 if r.seed is None else r.seed)[:n]
+        columns.append([normalized_score(env, getattr(run, which)) for run in group])
+    return np.asarray(columns, dtype=np.float64).T, envs
+
+
+def aggregate_table(runs: Sequence[Run], reps: int = 50_000, seed: int = 0) -> tuple[str, str]:
+    """Markdown: IQM with 95% bootstrap interval per suite and algorithm (best and final), and the method."""
+    lines = [
+        "| suite | algorithm | tasks x seeds | IQM best [95% CI] | IQM final [95% CI] |",
+        "|---|---|---|---|---|",
+    ]
+    method = ""
+    by_suite: dict[tuple[str, str], list[Run]] = defaultdict(list)
+    for run in runs:
+        by_suite[(suite(run.env), run.algo)].append(run)
+    for (name, algo), group in sorted(by_suite.items()):
+        cells = []
+        for which in ("best", "final"):
+            scores, envs = score_matrix(group, which)
+            point, low, high, method = interval_estimate(scores, reps=reps, seed=seed)
+            cells.append(f"{point:.3f} [{low:.3f}, {high:.3f}]")
+        lines.append(f"| {name} | {algo} | {len(envs)} x {scores.shape[0]} | {cells[0]} | {cells[1]} |")
+    return "\n".join(lines), method
+
+
+# ---------------------------------------------------------------------------------------------------- plots
+def curve(group: Sequence[Run]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Frames, mean, s.e. and count over the group's runs of the mean evaluation return at each frame count."""
+    by_frame: dict[int, list[float]] = defaultdict(list)
+    for run in group:
+        for frame, value in zip(run.frames, run.mean_returns, strict=True):
+            by_frame[int(frame)].append(float(value))
+    frames = np.array(sorted(by_frame))
+    stats = [mean_and_se(by_frame[f]) for f in frames]
+    mean = np.array([m for m, _ in stats])
+    se = np.array([0.0 if math.isnan(s) else s for _, s in stats])
+    count = np.array([len(by_frame[f]) for f in frames])
+    return frames, mean, se, count
+
+
+def plot_curves(runs: Sequence[Run], out_dir: Path) -> list[Path]:
+    """``learning_curves.png`` (all tasks) and ``curve_<env>.png`` per task; returns the files written."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = _groups(runs)
+    envs = sorted({env for env, _ in groups})
+    algos = sorted({algo for _, algo in groups})
+    colours = {algo: plt.get_cmap("tab10")(i) for i, algo in enumerate(algos)}
+    written: list[Path] = []
+
+    def draw(axis: Any, env: str) -> None:
+        for algo in algos:
+            group = groups.get((env, algo))
+            if not group:
+                continue
+            frames, mean, se, _ = curve(group)
+            label = f"{algo} ({len(group)} seed{'s' if len(group) > 1 else ''})"
+            axis.plot(frames, mean, color=colours[algo], label=label, marker="o", markersize=3)
+            axis.fill_between(frames, mean - se, mean + se, color=colours[algo], alpha=0.2)
+        axis.set_title(env.replace("DistractingDMC-", "").replace("-v0", ""))
+        axis.set_xlabel("environment frames (agent steps x action repeat)")
+        axis.set_ylabel("evaluation return")
+        axis.grid(alpha=0.3)
+        axis.legend(fontsize=8)
+
+    for env in envs:
+        figure, axis = plt.subplots(figsize=(5, 3.5), dpi=110)
+        draw(axis, env)
+        figure.tight_layout()
+        path = out_dir / f"curve_{env}.png"
+        figure.savefig(path)
+        plt.close(figure)
+        written.append(path)
+    columns = min(3, len(envs))
+    rows = math.ceil(len(envs) / columns)
+    figure, axes = plt.subplots(rows, columns, figsize=(5 * columns, 3.5 * rows), dpi=110, squeeze=False)
+    for axis, env in zip(axes.flat, envs, strict=False):
+        draw(axis, env)
+    for axis in list(axes.flat)[len(envs) :]:
+        axis.set_visible(False)
+    figure.suptitle("Evaluation on unseen distractions: mean ± s.e. over seeds")
+    figure.tight_layout()
+    path = out_dir / "learning_curves.png"
+    figure.savefig(path)
+    plt.close(figure)
+    return [path, *written]
+
+
+# --------------------------------------------------------------------------------------------------- report
+def write_report(roots: Sequence[str | Path], out_dir: str | Path, reps: int = 50_000, seed: int = 0) -> Path:
+    """Write ``report.md`` and the PNGs for the runs below ``roots``; returns the report's path."""
+    runs = find_runs(roots)
+    if not runs:
+        raise SystemExit(
+            f"No rl-zoo3 run with evaluations (…/<algo>/<env>_<id>/evaluations.npz) below {', '.join(map(str, roots))}."
+        )
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    pictures = plot_curves(runs, out)
+    aggregate, method = aggregate_table(runs, reps=reps, seed=seed)
+    parts = [
+        "# Evaluation report",
+        "",
+        f"{len(runs)} runs from {', '.join(str(r) for r in roots)}. Returns are evaluation returns on the "
+        "evaluation env of each run (sb3-dsr's YAML: unseen test videos / distractions), mean over its "
+        "episodes; ± is the standard error over seeds. *Best* is the best evaluation of a run (the paper's "
+        "Table 1 protocol, optimistic), *final* its last one. Frames = agent steps x action repeat.",
+        "",
+        "## Per task",
+        "",
+        task_table(runs),
+        "",
+    ]
+    metrics = metrics_table(runs)
+    if metrics:
+        parts += ["## Per-episode metrics at the final evaluation", "", metrics, ""]
+    parts += [
+        "## Aggregate",
+        "",
+        "Interquartile mean over tasks x seeds (DistractingDMC returns / 1000), 95% stratified-bootstrap "
+        f"interval, {reps:,} resamples ({method}).",
+        "",
+        aggregate,
+        "",
+        "## Learning curves",
+        "",
+        *[f"![{p.stem}]({p.name})" for p in pictures[:1]],
+        "",
+        "Per task: " + ", ".join(f"[{p.stem.replace('curve_', '')}]({p.name})" for p in pictures[1:]),
+        "",
+    ]
+    path = out / "report.md"
+    path.write_text("\n".join(parts))
+    return path
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("logdirs", nargs="+", help="rl-zoo3 log folders (searched recursively)")
+    parser.add_argument("--out", default="reports/latest", help="output folder")
+    parser.add_argument("--reps", type=int, default=50_000, help="bootstrap resamples (rliable's default)")
+    parser.add_argument("--seed", type=int, default=0, help="bootstrap seed")
+    args = parser.parse_args(argv)
+    path = write_report(args.logdirs, args.out, reps=args.reps, seed=args.seed)
+    print(path.read_text())
+    print(f"\nwritten: {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,317 @@
+"""The callbacks that rl-zoo3 runs for ``drq`` / ``drq_dsr``: resumable checkpoints and an atomic evaluation log.
+
+:mod:`sb3_dsr.zoo` puts them in place of rl-zoo3's own ``CheckpointCallback`` and ``EvalCallback``.
+
+* :class:`ResumableCheckpointCallback` writes, every ``save_freq`` steps, the model, the replay buffer and
+  a copy of the best model, each through an atomic rename, and then ``checkpoint.json`` (atomic too),
+  the commit point that names them: a process killed at any moment leaves the previous checkpoint whole.
+  Only the newest replay buffer is kept (at the paper's size each is about 2 GiB).
+* :class:`AtomicEvalCallback` is SB3's ``EvalCallback`` whose ``evaluations.npz`` is replaced atomically,
+  that can record per-episode metrics (e.g. the driving task's Table 2 columns) as ``metric_<name>``
+  arrays of the same file, and whose history can be saved and restored, so a resumed run continues it.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import math
+import os
+import re
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
+
+__all__ = [
+    "CHECKPOINT_MANIFEST",
+    "AtomicEvalCallback",
+    "Checkpoint",
+    "ResumableCheckpointCallback",
+    "latest_checkpoint",
+    "load_metrics_function",
+    "write_json_atomic",
+]
+
+#: The file whose atomic replacement commits a checkpoint.
+CHECKPOINT_MANIFEST = "checkpoint.json"
+MANIFEST_FORMAT = 1
+_STEPS = re.compile(r"_(\d+)_steps\.(zip|pkl)$")
+
+
+def write_json_atomic(path: str | os.PathLike, payload: dict[str, Any]) -> None:
+    """Write ``payload`` as JSON through a temporary file, fsync and an atomic rename."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    with open(tmp, "w") as file:
+        json.dump(payload, file, indent=1)
+        file.flush()
+        os.fsync(file.fileno())
+    os.replace(tmp, path)
+
+
+def checkpoint_steps(name: str) -> int | None:
+    """The step count in a checkpoint file name (``rl_model_1200_steps.zip`` -> 1200), else None."""
+    match = _STEPS.search(name)
+    return int(match.group(1)) if match else None
+
+
+class Checkpoint:
+    """A committed checkpoint of a run directory, as named by its ``checkpoint.json``."""
+
+    def __init__(self, run_dir: str | os.PathLike, manifest: dict[str, Any]) -> None:
+        self.run_dir = Path(run_dir)
+        self.manifest = manifest
+        self.num_timesteps = int(manifest["num_timesteps"])
+        self.n_calls = int(manifest.get("n_calls", self.num_timesteps))
+        self.model_path = self.run_dir / manifest["model"]
+        self.replay_buffer_path = self.run_dir / manifest["replay_buffer"] if manifest.get("replay_buffer") else None
+        self.best_model_path = self.run_dir / manifest["best_model"] if manifest.get("best_model") else None
+        self.eval_state: dict[str, Any] | None = manifest.get("eval_state")
+
+    def missing_files(self) -> list[Path]:
+        """Files the manifest names that are not on disk (empty for a usable checkpoint)."""
+        paths = [self.model_path, self.replay_buffer_path, self.best_model_path]
+        return [path for path in paths if path is not None and not path.is_file()]
+
+    def __repr__(self) -> str:
+        return f"Checkpoint({str(self.run_dir)!r}, num_timesteps={self.num_timesteps})"
+
+
+def latest_checkpoint(run_dir: str | os.PathLike) -> Checkpoint | None:
+    """The run's committed checkpoint, or None when there is none (or it is damaged: files missing)."""
+    path = Path(run_dir) / CHECKPOINT_MANIFEST
+    try:
+        with open(path) as file:
+            manifest = json.load(file)
+    except (FileNotFoundError, json.JSONDecodeError):
+        return None
+    if not isinstance(manifest, dict) or "num_timesteps" not in manifest or "model" not in manifest:
+        return None
+    checkpoint = Checkpoint(run_dir, manifest)
+    return None if checkpoint.missing_files() else checkpoint
+
+
+def load_metrics_function(ref: str) -> Callable[[Sequence[dict[str, Any]]], dict[str, float]]:
+    """``"package.module:function"`` -> the function (per-episode metrics from the step infos of one episode)."""
+    module_name, sep, attribute = ref.partition(":")
+    if not sep or not module_name or not attribute:
+        raise ValueError(
+            f"eval_metrics={ref!r} is not a function reference: write 'module:function', e.g. "
+            "'envs.driving:episode_metrics'."
+        )
+    function = getattr(importlib.import_module(module_name), attribute, None)
+    if not callable(function):
+        raise ValueError(f"eval_metrics={ref!r}: {module_name} has no function {attribute!r}.")
+    return function
+
+
+def _finite_or_none(value: float) -> float | None:
+    return float(value) if math.isfinite(value) else None
+
+
+class AtomicEvalCallback(EvalCallback):
+    """SB3's ``EvalCallback`` with an atomically replaced ``evaluations.npz``, optional per-episode metrics
+    and a history that :meth:`state_dict` / :meth:`load_state_dict` save and restore.
+
+    :param args: the arguments of ``EvalCallback``
+    :param metrics_fn: called with the step infos of each evaluation episode; its dict of floats is stored
+        as ``metric_<name>`` arrays, shape (n_evaluations, n_eval_episodes), beside ``results``
+    :param kwargs: the keyword arguments of ``EvalCallback``
+    """
+
+    def __init__(
+        self,
+        *args: Any,
+        metrics_fn: Callable[[Sequence[dict[str, Any]]], dict[str, float]] | None = None,
+        **kwargs: Any,
+    ) -> None:
+        super().__init__(*args, **kwargs)
+        self.metrics_fn = metrics_fn
+        self.evaluations_metrics: dict[str, list[list[float]]] = {}
+        self._episode_infos: dict[int, list[dict[str, Any]]] = {}
+        self._current_metrics: list[dict[str, float]] = []
+        self.final_path = None if self.log_path is None else self.log_path + ".npz"
+        if self.log_path is not None:  # EvalCallback's np.savez goes to a temporary file, renamed below
+            directory, name = os.path.split(self.log_path)
+            self.log_path = os.path.join(directory, f".{name}.tmp-{os.getpid()}")
+
+    def _log_success_callback(self, locals_: dict[str, Any], globals_: dict[str, Any]) -> None:
+        super()._log_success_callback(locals_, globals_)
+        if self.metrics_fn is None:
+            return
+        index = int(locals_["i"])
+        info = locals_["info"]
+        self._episode_infos.setdefault(index, []).append(info)
+        # evaluate_policy counts an episode when Monitor's "episode" key is there (or, unwrapped, at done).
+        if locals_["done"] and ("episode" in info or not locals_.get("is_monitor_wrapped", True)):
+            self._current_metrics.append(dict(self.metrics_fn(self._episode_infos.pop(index))))
+            if len(self._current_metrics) == self.n_eval_episodes:  # before EvalCallback dumps the logger
+                for name in sorted({key for metrics in self._current_metrics for key in metrics}):
+                    values = [float(metrics.get(name, np.nan)) for metrics in self._current_metrics]
+                    self.logger.record(f"eval/{name}", float(np.nanmean(values)))
+        elif locals_["done"]:
+            self._episode_infos.pop(index, None)
+
+    def _on_step(self) -> bool:
+        n_before = len(self.evaluations_timesteps)
+        self._episode_infos, self._current_metrics = {}, []
+        continue_training = super()._on_step()
+        if len(self.evaluations_timesteps) > n_before:
+            if self.metrics_fn is not None:
+                for name in sorted({key for metrics in self._current_metrics for key in metrics}):
+                    values = [float(metrics.get(name, np.nan)) for metrics in self._current_metrics]
+                    self.evaluations_metrics.setdefault(name, []).append(values)
+            self._write()
+        return continue_training
+
+    def _write(self) -> None:
+        if self.final_path is None or self.log_path is None:
+            return
+        arrays: dict[str, Any] = dict(
+            timesteps=self.evaluations_timesteps, results=self.evaluations_results, ep_lengths=self.evaluations_length
+        )
+        if self.evaluations_successes:
+            arrays["successes"] = self.evaluations_successes
+        for name, values in self.evaluations_metrics.items():
+            arrays[f"metric_{name}"] = values
+        tmp = self.log_path + ".npz"
+        with open(tmp, "wb") as file:
+            np.savez(file, **arrays)
+            file.flush()
+            os.fsync(file.fileno())
+        os.replace(tmp, self.final_path)
+
+    def state_dict(self) -> dict[str, Any]:
+        """The evaluation history as plain JSON values."""
+        return {
+            "timesteps": [int(t) for t in self.evaluations_timesteps],
+            "results": [[float(r) for r in rs] for rs in self.evaluations_results],
+            "ep_lengths": [[int(n) for n in ns] for ns in self.evaluations_length],
+            "successes": [[bool(s) for s in ss] for ss in self.evaluations_successes],
+            "metrics": {k: [[float(x) for x in xs] for xs in v] for k, v in self.evaluations_metrics.items()},
+            "best_mean_reward": _finite_or_none(self.best_mean_reward),
+            "last_mean_reward": _finite_or_none(self.last_mean_reward),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Continue the history saved by :meth:`state_dict` (and rewrite ``evaluations.npz`` to it)."""
+        self.evaluations_timesteps = list(state["timesteps"])
+        self.evaluations_results = [list(r) for r in state["results"]]
+        self.evaluations_length = [list(n) for n in state["ep_lengths"]]
+        self.evaluations_successes = [list(s) for s in state.get("successes", [])]
+        self.evaluations_metrics = {k: [list(x) for x in v] for k, v in state.get("metrics", {}).items()}
+        best, last = state.get("best_mean_reward"), state.get("last_mean_reward")
+        self.best_mean_reward = -np.inf if best is None else float(best)
+        self.last_mean_reward = -np.inf if last is None else float(last)
+        if self.final_path is not None:
+            os.makedirs(os.path.dirname(self.final_path), exist_ok=True)
+            if self.evaluations_timesteps:
+                self._write()
+            elif os.path.exists(self.final_path):
+                os.remove(self.final_path)
+
+
+class ResumableCheckpointCallback(CheckpointCallback):
+    """Saves model, replay buffer and best model every ``save_freq`` steps (per env), then commits
+    ``checkpoint.json``.
+
+    The model and buffer files are named as SB3's ``CheckpointCallback`` names them
+    (``rl_model_<steps>_steps.zip``, ``rl_model_replay_buffer_<steps>_steps.pkl``); every model checkpoint
+    is kept (rl-zoo3's ``enjoy --load-checkpoint`` reads them), the replay buffers and best-model copies of
+    older checkpoints are deleted once a newer checkpoint is committed.
+
+    :param save_freq: calls (environment steps per env) between checkpoints
+    :param save_path: the run directory
+    :param name_prefix: prefix of the file names
+    :param save_replay_buffer: include the replay buffer (needed to resume an off-policy run exactly)
+    :param eval_callback: the run's evaluation callback, whose history and best model are checkpointed too
+    :param verbose: 2 prints every checkpoint
+    """
+
+    def __init__(
+        self,
+        save_freq: int,
+        save_path: str,
+        name_prefix: str = "rl_model",
+        save_replay_buffer: bool = True,
+        eval_callback: AtomicEvalCallback | None = None,
+        verbose: int = 0,
+    ) -> None:
+        super().__init__(save_freq, save_path, name_prefix, save_replay_buffer=save_replay_buffer, verbose=verbose)
+        self.eval_callback = eval_callback
+        self._last_checkpoint = 0
+
+    def _on_training_start(self) -> None:
+        self._last_checkpoint = int(self.num_timesteps)  # a resumed run continues from its checkpoint
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_end(self) -> None:
+        # At the end of a rollout, not in on_step: SB3 stores a step's transition after the step's callbacks,
+        # so a checkpoint taken in on_step would miss it. Evaluations due at this step have run already.
+        interval = self.save_freq * self.model.n_envs
+        if self.num_timesteps // interval > self._last_checkpoint // interval:
+            self.save_checkpoint()
+            self._last_checkpoint = int(self.num_timesteps)
+
+    def save_checkpoint(self) -> Checkpoint:
+        """Write one checkpoint now and commit it."""
+        run_dir = Path(self.save_path)
+        steps = int(self.num_timesteps)
+        model_path = Path(self._checkpoint_path(extension="zip"))
+        self.model.save(model_path)
+        buffer_name = None
+        if self.save_replay_buffer and getattr(self.model, "replay_buffer", None) is not None:
+            buffer_path = Path(self._checkpoint_path("replay_buffer_", extension="pkl"))
+            self.model.save_replay_buffer(buffer_path)
+            buffer_name = buffer_path.name
+        best_name = None
+        eval_state = None
+        if self.eval_callback is not None:
+            eval_state = self.eval_callback.state_dict()
+            best_dir = self.eval_callback.best_model_save_path
+            best = Path(best_dir) / "best_model.zip" if best_dir is not None else None
+            if best is not None and best.is_file():
+                best_name = f".{self.name_prefix}_best_model_{steps}_steps.zip"
+                _snapshot(best, run_dir / best_name)
+        manifest = {
+            "format": MANIFEST_FORMAT,
+            "num_timesteps": steps,
+            "n_calls": int(self.n_calls),
+            "model": model_path.name,
+            "replay_buffer": buffer_name,
+            "best_model": best_name,
+            "eval_state": eval_state,
+        }
+        write_json_atomic(run_dir / CHECKPOINT_MANIFEST, manifest)
+        self._prune(run_dir, steps)
+        if self.verbose >= 2:
+            print(f"Checkpoint at {steps} steps committed in {run_dir / CHECKPOINT_MANIFEST}")
+        return Checkpoint(run_dir, manifest)
+
+    def _prune(self, run_dir: Path, keep_steps: int) -> None:
+        patterns = (f"{self.name_prefix}_replay_buffer_*_steps.pkl", f".{self.name_prefix}_best_model_*_steps.zip")
+        for pattern in patterns:
+            for path in run_dir.glob(pattern):
+                steps = checkpoint_steps(path.name)
+                if steps is not None and steps < keep_steps:
+                    path.unlink(missing_ok=True)
+
+
+def _snapshot(source: Path, target: Path) -> None:
+    """A hard link when the file system allows one (the best model is replaced, never rewritten in place)."""
+    if target.exists() and os.path.samefile(source, target):
+        return  # (renaming a link onto another link of the same file would do nothing)
+    tmp = target.with_name(f"{target.name}.tmp-{os.getpid()}")
+    tmp.unlink(missing_ok=True)
+    try:
+        os.link(source, tmp)
+    except OSError:
+        import shutil
+
+        shutil.copyfile(source, tmp)
+    os.replace(tmp, target)

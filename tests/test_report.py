@@ -1,0 +1,141 @@
+"""The report: run discovery in rl-zoo3's layout, the per-task statistics and the aggregate IQM with its
+bootstrap interval against independent computations, the learning-curve PNGs and report.md."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from collections import OrderedDict
+from pathlib import Path
+
+import matplotlib.image
+import numpy as np
+import pytest
+import yaml
+from scipy.stats import trim_mean
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+import report  # noqa: E402
+
+REACHER, WALKER = "DistractingDMC-reacher-easy-v0", "DistractingDMC-walker-walk-v0"
+
+
+def write_run(
+    root: Path,
+    algo: str,
+    env: str,
+    run_id: int,
+    seed: int,
+    timesteps: list[int],
+    results: np.ndarray,
+    action_repeat: int | None = None,
+    via_args_yml: bool = False,
+    metrics: dict[str, np.ndarray] | None = None,
+) -> Path:
+    """A run directory as rl-zoo3 + sb3-dsr write it (evaluations.npz, sb3_dsr_run.json or <env>/args.yml)."""
+    directory = root / algo / f"{env}_{run_id}"
+    (directory / env).mkdir(parents=True)
+    arrays = {f"metric_{k}": v for k, v in (metrics or {}).items()}
+    np.savez(
+        directory / "evaluations.npz", timesteps=timesteps, results=results, ep_lengths=np.ones_like(results), **arrays
+    )
+    env_kwargs = {} if action_repeat is None else {"action_repeat": action_repeat}
+    if via_args_yml:  # rl-zoo3's own dump: an OrderedDict with Python tags
+        args = OrderedDict([("algo", algo), ("env", env), ("env_kwargs", env_kwargs or None), ("seed", seed)])
+        (directory / env / "args.yml").write_text(yaml.dump(args))
+    else:
+        (directory / "sb3_dsr_run.json").write_text(json.dumps({"seed": seed, "env_kwargs": env_kwargs}))
+    return directory
+
+
+@pytest.fixture()
+def logs(tmp_path: Path) -> tuple[Path, dict]:
+    """Two tasks x two algorithms x three seeds of made-up evaluations, 4 evaluations of 3 episodes each."""
+    rng = np.random.default_rng(0)
+    truth: dict = {}
+    for env, repeat in ((REACHER, 4), (WALKER, 2)):
+        steps = [2500, 5000, 7500, 10000] if repeat == 4 else [5000, 10000, 15000, 20000]
+        for algo, offset in (("drq", 0.0), ("drq_dsr", 150.0)):
+            for seed in range(3):
+                results = rng.uniform(0, 500, size=(4, 3)) + offset
+                write_run(
+                    tmp_path / "grid" / f"seed_{seed}", algo, env, 1, seed, steps, results,
+                    action_repeat=repeat if seed != 2 else None,  # seed 2: the task's default repeat
+                    via_args_yml=seed == 1,
+                )  # fmt: skip
+                truth[(env, algo, seed)] = results
+    return tmp_path / "grid", truth
+
+
+def test_runs_are_found_with_seed_and_action_repeat(logs):
+    root, truth = logs
+    runs = report.find_runs([root])
+    assert {(r.env, r.algo, r.seed) for r in runs} == set(truth)
+    for run in runs:
+        expected_repeat = 4 if run.env == REACHER else 2
+        assert run.action_repeat == expected_repeat
+        np.testing.assert_array_equal(run.returns, truth[(run.env, run.algo, run.seed)])
+        np.testing.assert_array_equal(run.frames, run.timesteps * expected_repeat)
+    assert report.find_runs([root / "nothing-here"]) == []
+
+
+def test_task_table_best_and_final_against_numpy(logs):
+    root, truth = logs
+    table = report.task_table(report.find_runs([root]))
+    for env in (REACHER, WALKER):
+        for algo in ("drq", "drq_dsr"):
+            means = np.stack([truth[(env, algo, seed)].mean(axis=1) for seed in range(3)])  # (seeds, evals)
+            best, final = means.max(axis=1), means[:, -1]
+            se = lambda x: np.std(x, ddof=1) / math.sqrt(len(x))  # noqa: E731
+            row = next(line for line in table.splitlines() if line.startswith(f"| {env} | {algo} |"))
+            assert f"{best.mean():.1f} ± {se(best):.1f}" in row
+            assert f"{final.mean():.1f} ± {se(final):.1f}" in row
+    assert report.mean_and_se([3.0])[0] == 3.0 and math.isnan(report.mean_and_se([3.0])[1])
+
+
+def test_iqm_and_its_bootstrap_interval(logs):
+    root, truth = logs
+    runs = [r for r in report.find_runs([root]) if r.algo == "drq_dsr"]
+    scores, envs = report.score_matrix(runs, "best")
+    expected = np.array(
+        [
+            [truth[(env, "drq_dsr", seed)].mean(axis=1).max() / 1000 for env in sorted((REACHER, WALKER))]
+            for seed in range(3)
+        ]
+    )
+    np.testing.assert_allclose(scores, expected)
+    point, low, high, _ = report.interval_estimate(scores, reps=20_000, seed=1)
+    assert point == pytest.approx(trim_mean(expected.ravel(), 0.25))
+    # The same stratified bootstrap written out plainly, with other random draws.
+    rng = np.random.default_rng(123)
+    plain = [
+        trim_mean(np.stack([expected[rng.integers(0, 3, 3), task] for task in range(2)], axis=1).ravel(), 0.25)
+        for _ in range(6_000)
+    ]
+    assert low == pytest.approx(np.percentile(plain, 2.5), abs=0.008)
+    assert high == pytest.approx(np.percentile(plain, 97.5), abs=0.008)
+    assert low <= point <= high
+    constant = np.full((3, 2), 0.5)
+    assert report.stratified_bootstrap(constant, reps=100, seed=0) == (0.5, 0.5)
+
+
+def test_write_report_tables_and_pngs(logs, tmp_path):
+    root, _ = logs
+    driving = np.array([[10.0, 12.0], [20.0, 22.0]])
+    write_run(
+        root / "seed_0", "drq", "DrivingDistracted-v0", 1, 0, [10000, 20000], driving, action_repeat=1,
+        metrics={"distance": np.array([[100.0, 110.0], [200.0, 220.0]])},
+    )  # fmt: skip
+    out = tmp_path / "report"
+    assert report.main([str(root), "--out", str(out), "--reps", "500"]) == 0
+    text = (out / "report.md").read_text()
+    assert "| DistractingDMC | drq_dsr | 2 x 3 |" in text
+    assert "| DrivingDistracted-v0 | drq | 1 | 20,000 | 21.0 | 21.0 |" in text  # one seed: no ± term
+    assert "| DrivingDistracted-v0 | drq | 1 | 21.0 | 210.00 |" in text  # the distance at the final evaluation
+    for name in ("learning_curves.png", f"curve_{REACHER}.png", f"curve_{WALKER}.png"):
+        image = matplotlib.image.imread(out / name)
+        assert image.ndim == 3 and image.shape[0] > 100 and image.shape[1] > 100
+        assert f"({name})" in text

@@ -1,0 +1,180 @@
+"""The grid runner: a run killed with SIGKILL resumes from its last checkpoint and ends like an uninterrupted
+one; finished runs are skipped; torn checkpoints are never used; the Ray path runs on a local Ray instance."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.monitor import load_results
+from stable_baselines3.common.save_util import load_from_pkl
+
+from envs.toy import PixelPointMassEnv
+from sb3_dsr import DrQ
+from sb3_dsr.zoo_callbacks import CHECKPOINT_MANIFEST, ResumableCheckpointCallback, latest_checkpoint
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+import runner  # noqa: E402
+from grids import RunSpec  # noqa: E402
+
+th.set_num_threads(1)
+ENV_ID = "DistractingDMC-reacher-easy-v0"
+TINY = (
+    "--env-kwargs", "action_repeat:8", "size:48",
+    "-params", "batch_size:16", "buffer_size:1000", "learning_starts:100",
+    "policy_kwargs:dict(net_arch=[32, 32], features_dim=16)",
+    "--eval-freq", "100", "--eval-episodes", "1",
+)  # fmt: skip
+N, SAVE_FREQ = 400, 100
+SPEC = RunSpec("drq_dsr", ENV_ID, seed=5, n_timesteps=N, save_freq=SAVE_FREQ, args=TINY)
+
+
+def manifest(directory: Path) -> dict | None:
+    try:
+        return json.loads((directory / CHECKPOINT_MANIFEST).read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        return None
+
+
+@pytest.fixture(scope="module")
+def grid_runs(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """One uninterrupted run and, beside it, the same run SIGKILLed after a checkpoint and then resumed."""
+    base = tmp_path_factory.mktemp("grid")
+    straight, killed = base / "straight", base / "killed"
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        uninterrupted = pool.submit(runner.execute_run, straight, SPEC, 1, True)  # keep the buffer to check it
+        command, action = runner.command_for(killed, SPEC)
+        assert action == "started"
+        process = subprocess.Popen(
+            command, env=runner.child_environment(1), start_new_session=True,
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        )  # fmt: skip
+        directory = runner.run_dir(killed, SPEC)
+        deadline = time.monotonic() + 400
+        while (manifest(directory) or {}).get("num_timesteps", 0) < 2 * SAVE_FREQ:
+            assert process.poll() is None, "the run ended before it could be killed"
+            assert time.monotonic() < deadline, "no checkpoint in time"
+            time.sleep(0.05)
+        os.killpg(process.pid, signal.SIGKILL)
+        process.wait()
+        at_kill = manifest(directory)
+        with np.load(directory / "evaluations.npz") as evaluations:
+            evaluations_at_kill = {key: evaluations[key].copy() for key in evaluations.files}
+        straight_result = uninterrupted.result(timeout=600)
+    resumed_result = runner.run_grid([SPEC], killed, keep_replay_buffers=True)[0]
+    return {
+        "straight": straight,
+        "killed": killed,
+        "straight_result": straight_result,
+        "resumed_result": resumed_result,
+        "at_kill": at_kill,
+        "evaluations_at_kill": evaluations_at_kill,
+    }
+
+
+def test_killed_run_resumes_to_the_same_end_as_an_uninterrupted_one(grid_runs):
+    straight_dir = runner.run_dir(grid_runs["straight"], SPEC)
+    killed_dir = runner.run_dir(grid_runs["killed"], SPEC)
+    checkpoint = grid_runs["at_kill"]["num_timesteps"]
+    assert SAVE_FREQ * 2 <= checkpoint < N  # killed mid-way
+    assert grid_runs["straight_result"].action == "started"
+    resumed = grid_runs["resumed_result"]
+    assert resumed.error is None, resumed.error
+    # Resumed from the last checkpoint committed before the kill: at most one interval of work was lost.
+    assert resumed.action == f"resumed from {checkpoint}"
+    for directory in (straight_dir, killed_dir):
+        assert runner.final_timesteps(directory / f"{ENV_ID}.zip") == N
+        assert json.loads((directory / runner.DONE_FILE).read_text())["num_timesteps"] == N
+    with np.load(straight_dir / "evaluations.npz") as a, np.load(killed_dir / "evaluations.npz") as b:
+        assert list(a["timesteps"]) == list(b["timesteps"]) == list(range(SAVE_FREQ, N + 1, 100))
+        before = grid_runs["evaluations_at_kill"]
+        kept = before["timesteps"] <= checkpoint
+        np.testing.assert_array_equal(b["results"][: kept.sum()], before["results"][kept])  # history continued
+    run = json.loads((killed_dir / "sb3_dsr_run.json").read_text())
+    assert [segment["start"] for segment in run["segments"]] == [0, checkpoint]
+    checkpoints = sorted(p.name for p in straight_dir.glob("rl_model_*_steps.zip"))
+    assert checkpoints == sorted(p.name for p in killed_dir.glob("rl_model_*_steps.zip"))
+    # Only the newest replay buffer is kept, and the resumed run's holds the transitions from before the kill.
+    buffers = {d: list(d.glob("rl_model_replay_buffer_*_steps.pkl")) for d in (straight_dir, killed_dir)}
+    assert all(len(files) == 1 for files in buffers.values())
+    for directory, files in buffers.items():
+        assert load_from_pkl(files[0]).size() == N, directory
+    # The monitor rows of the killed segment that end after the checkpoint are dropped, the others kept.
+    episodes = load_results(str(killed_dir))
+    assert len(episodes) >= 1 and episodes["l"].sum() <= N
+    kept_rows = (killed_dir / "0.from-0.monitor.csv").read_text().splitlines()[2:]
+    assert sum(int(row.split(",")[1]) for row in kept_rows) <= checkpoint
+
+
+def test_finished_runs_are_skipped_and_specs_must_match(grid_runs):
+    root = grid_runs["straight"]
+    log = runner.run_dir(root, SPEC).parent / f"{ENV_ID}_1.log"
+    size = log.stat().st_size
+    (result,) = runner.run_grid([SPEC], root)
+    assert (result.action, result.num_timesteps, result.error) == ("skipped", N, None)
+    assert log.stat().st_size == size  # nothing was started
+    changed = RunSpec(SPEC.algo, SPEC.env, SPEC.seed, n_timesteps=N + 100, save_freq=SAVE_FREQ, args=TINY)
+    (failed,) = runner.run_grid([changed], root)
+    assert failed.action == "failed" and "different specification" in failed.error
+    with pytest.raises(ValueError, match="share one directory"):
+        runner.run_grid([SPEC, SPEC], root)
+    import fcntl
+
+    with open(log.with_suffix(".lock"), "w") as lock:  # another runner busy with this run
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        (busy,) = runner.run_grid([SPEC], root)
+    assert busy.action == "failed" and "another process" in busy.error
+
+
+def test_only_committed_checkpoints_are_used(tmp_path):
+    env = PixelPointMassEnv(size=24)
+    model = DrQ("CnnPolicy", env, buffer_size=500, batch_size=8, learning_starts=10, policy_kwargs=dict(net_arch=[16]))
+    callback = ResumableCheckpointCallback(save_freq=20, save_path=str(tmp_path))
+    model.learn(60, callback=callback)
+    checkpoint = latest_checkpoint(tmp_path)
+    assert checkpoint is not None and checkpoint.num_timesteps == 60
+    assert [p.name for p in tmp_path.glob("*replay_buffer*")] == ["rl_model_replay_buffer_60_steps.pkl"]
+    assert len(list(tmp_path.glob("rl_model_*_steps.zip"))) == 3  # every model checkpoint is kept
+    # A kill between the files and the manifest: the new files are not a checkpoint.
+    model.save(tmp_path / "rl_model_80_steps.zip")
+    (tmp_path / ".rl_model_replay_buffer_80_steps.pkl.tmp-1").write_bytes(b"half a buffer")
+    assert latest_checkpoint(tmp_path).num_timesteps == 60
+    # A checkpoint whose files are gone, or a damaged manifest, is no checkpoint.
+    (tmp_path / "rl_model_replay_buffer_60_steps.pkl").unlink()
+    assert latest_checkpoint(tmp_path) is None
+    (tmp_path / CHECKPOINT_MANIFEST).write_text('{"num_timesteps": 6')
+    assert latest_checkpoint(tmp_path) is None
+
+
+def test_grid_runs_on_a_local_ray_instance(tmp_path):
+    pytest.importorskip("ray", reason="Ray is the optional extra sb3-dsr[ray]")
+    spec = RunSpec("drq", ENV_ID, seed=6, n_timesteps=150, save_freq=100, args=(*TINY, "--eval-freq", "-1"))
+    (result,) = runner.run_grid([spec], tmp_path, jobs=1, threads=1, ray_address="local")
+    assert result.error is None, result.error
+    assert (result.action, result.num_timesteps) == ("started", 150)
+    directory = runner.run_dir(tmp_path, spec)
+    assert runner.run_status(tmp_path, spec) == ("done", 150)
+    assert latest_checkpoint(directory) is None  # done: the buffer checkpoint was deleted (not needed any more)
+    assert (directory / "rl_model_100_steps.zip").is_file() and not list(directory.glob("*replay_buffer*"))
+
+
+def test_resume_refuses_what_it_cannot_resume(tmp_path, capsys):
+    from sb3_dsr import zoo
+
+    assert zoo.main(["resume", str(tmp_path)]) == 2
+    assert "not an sb3-dsr run directory" in capsys.readouterr().err
+    run = {"algo": "drq", "env": ENV_ID, "argv": ["--algo", "drq"], "cwd": str(tmp_path), "seed": 0, "n_timesteps": 10}
+    (tmp_path / zoo.RUN_FILE).write_text(json.dumps(run))
+    with pytest.raises(zoo.ResumeError, match="no complete checkpoint"):
+        zoo.resume(tmp_path)

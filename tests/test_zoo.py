@@ -1,0 +1,325 @@
+"""rl-zoo3 integration: the start-up hook, the YAML, ``rl_zoo3.train/enjoy/record_video`` as subprocesses.
+
+The subprocess tests run the real commands a user types (``python -m rl_zoo3.train --algo drq_dsr ...``,
+no ``--gym-packages``, no ``--conf-file``) at a tiny budget on DistractingDMC-reacher-easy-v0 rendered
+by MuJoCo, two at a time (the machine has two cores).
+"""
+
+from __future__ import annotations
+
+import argparse
+import inspect
+import json
+import os
+import shutil
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+import yaml
+
+import envs
+from sb3_dsr import DrQ, DrQDSR, DSRConfig, SequenceReplayBuffer, zoo, zoo_hook
+
+th.set_num_threads(1)
+ROOT = Path(__file__).resolve().parents[1]
+ENV_ID = "DistractingDMC-reacher-easy-v0"
+N_STEPS = 300
+EVAL_FREQ = 150
+# Tiny but real: 48x48 frames, action repeat 8 (125-step episodes), small networks and batches.
+TINY = [
+    "--env-kwargs", "action_repeat:8", "size:48",
+    "-params", "batch_size:16", "buffer_size:1000", "learning_starts:100",
+    "policy_kwargs:dict(net_arch=[32, 32], features_dim=16)",
+    "--eval-freq", str(EVAL_FREQ), "--eval-episodes", "1", "--num-threads", "1",
+]  # fmt: skip
+HOOK_MISSING = (
+    "The rl-zoo3 hook (sb3_dsr_zoo.pth) is not installed for {python}: reinstall sb3-dsr with the project's "
+    "setup.py (pip install -e .), or copy sb3_dsr_zoo.pth into site-packages."
+)
+
+
+def child_env(**extra: str) -> dict[str, str]:
+    return {**os.environ, "OMP_NUM_THREADS": "1", "MUJOCO_GL": "egl", "PYOPENGL_PLATFORM": "egl", **extra}
+
+
+def start(module: str, *args: str, cwd: Path) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", module, *args],
+        cwd=cwd,
+        env=child_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+
+
+def finish(process: subprocess.Popen, timeout: float = 420) -> str:
+    output, _ = process.communicate(timeout=timeout)
+    assert process.returncode == 0, f"{' '.join(map(str, process.args))} failed:\n{output[-4000:]}"
+    return output
+
+
+def run_dir(root: Path, algo: str) -> Path:
+    return root / "logs" / algo / f"{ENV_ID}_1"
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
+    """drq_dsr and drq trained side by side through ``python -m rl_zoo3.train``; their outputs."""
+    root = tmp_path_factory.mktemp("zoo")
+    processes = {
+        algo: start(
+            "rl_zoo3.train",
+            "--algo",
+            algo,
+            "--env",
+            ENV_ID,
+            "-n",
+            str(N_STEPS),
+            "--seed",
+            "3",
+            "-f",
+            "logs",
+            *TINY,
+            cwd=root,
+        )  # fmt: skip
+        for algo in ("drq_dsr", "drq")
+    }
+    return {"root": root, **{algo: finish(process) for algo, process in processes.items()}}
+
+
+# ------------------------------------------------------------------------------------------------ the hook
+def _site_modules(skip_pth: bool, **env: str) -> tuple[list[str], bool]:
+    code = (
+        "import json, site, sys\n"
+        "before = set(sys.modules)\n"
+        f"skip = {'sb3_dsr_zoo.pth' if skip_pth else ''!r}\n"
+        "original = site.addpackage\n"
+        "site.addpackage = lambda d, name, known: None if name == skip else original(d, name, known)\n"
+        "site.main()\n"
+        "finder = any(type(f).__name__ == 'RLZooFinder' for f in sys.meta_path)\n"
+        "print(json.dumps([sorted(set(sys.modules) - before), finder]))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-S", "-c", code], env=child_env(**env), capture_output=True, text=True, check=True
+    )
+    modules, finder = json.loads(out.stdout)
+    return modules, finder
+
+
+def test_hook_is_installed_light_and_can_be_switched_off():
+    with_hook, finder = _site_modules(skip_pth=False)
+    assert finder, HOOK_MISSING.format(python=sys.executable)
+    without_hook, finder_without = _site_modules(skip_pth=True)
+    assert not finder_without
+    added = set(with_hook) - set(without_hook)
+    assert {"sb3_dsr", "sb3_dsr.zoo_hook"} <= added
+    # Nothing heavy at interpreter start: only the hook, the lazy package and standard-library modules.
+    foreign = {m for m in added if m.split(".")[0] not in sys.stdlib_module_names} - {"sb3_dsr", "sb3_dsr.zoo_hook"}
+    assert not foreign, f"the start-up hook imports {sorted(foreign)}"
+    _, finder_off = _site_modules(skip_pth=False, SB3_DSR_ZOO_HOOK="0")
+    assert not finder_off
+
+
+def test_patches_register_algorithms_and_envs():
+    import rl_zoo3.exp_manager
+    import rl_zoo3.utils
+
+    assert zoo_hook.is_installed(), HOOK_MISSING.format(python=sys.executable)
+    assert rl_zoo3.utils.ALGOS["drq"] is DrQ and rl_zoo3.utils.ALGOS["drq_dsr"] is DrQDSR
+    assert rl_zoo3.utils.ALGOS["sac"].__name__ == "SAC"  # the built-in algorithms are untouched
+    assert ENV_ID in gym.envs.registry and "DrivingDistracted-v0" in gym.envs.registry
+    assert rl_zoo3.exp_manager.ExperimentManager._sb3_dsr_patched
+    # The wrapped loader still answers what tools ask a module's loader.
+    assert inspect.getsource(rl_zoo3.utils).startswith("import")
+    # Applying the patches again (install() after rl-zoo3 was imported) changes nothing.
+    before = dict(rl_zoo3.utils.ALGOS)
+    zoo_hook.install()
+    assert rl_zoo3.utils.ALGOS == before
+
+
+# --------------------------------------------------------------------------------------------- hyperparams
+def load_yaml(algo: str) -> dict:
+    with open(zoo.hyperparams_file(algo)) as file:
+        return yaml.safe_load(file)
+
+
+def constructor_parameters(cls: type) -> set[str]:
+    names: set[str] = set()
+    for klass in cls.__mro__:
+        if "__init__" in vars(klass):
+            names |= set(inspect.signature(klass.__init__).parameters)
+    return names
+
+
+@pytest.mark.parametrize("algo, cls", [("drq", DrQ), ("drq_dsr", DrQDSR)])
+def test_yaml_holds_table_a1_for_every_registered_task(algo, cls):
+    entries = load_yaml(algo)
+    registered = {env_id for env_id in gym.envs.registry if env_id.startswith("DistractingDMC-")}
+    assert registered == {envs.dmc_env_id(d, t) for d, t in envs.DMC_TASKS}
+    assert registered | {"DrivingDistracted-v0", "default"} == set(entries)
+    rl_zoo_keys = {"n_timesteps", "policy", "env_kwargs", *zoo.YAML_EXTRAS}
+    for env_id, entry in entries.items():
+        unknown = set(entry) - constructor_parameters(cls) - rl_zoo_keys
+        assert not unknown, f"{algo} {env_id}: {sorted(unknown)} are neither {cls.__name__} arguments nor rl-zoo3 keys"
+        assert entry["learning_rate"] == 5e-4 and entry["gamma"] == 0.99 and entry["ent_coef"] == "auto_0.1"
+        assert entry["buffer_size"] == 100_000 and entry["n_eval_episodes"] == 10
+        assert eval(entry["policy_kwargs"])["features_dim"] == 50  # noqa: S307 (rl-zoo3 evaluates it the same way)
+        if algo == "drq_dsr":
+            config = DSRConfig.coerce(entry["dsr_kwargs"])
+            assert (config.adaptive_c, config.seq_len, config.n_freqs) == (0.6, 3, 20)
+        if env_id == "default":
+            continue
+        repeat = entry["env_kwargs"]["action_repeat"]
+        if env_id == "DrivingDistracted-v0":
+            assert entry["n_timesteps"] * repeat == 400_000 and entry["batch_size"] == 64
+            assert (entry["env_kwargs"]["frame_height"], entry["env_kwargs"]["frame_width"]) == (84, 252)
+            assert (entry["env_kwargs"]["distractions"], entry["eval_env_kwargs"]["distractions"]) == ("train", "test")
+            assert entry["eval_metrics"] == "envs.driving:episode_metrics"
+            continue
+        domain, task = env_id.removeprefix("DistractingDMC-").removesuffix("-v0").rsplit("-", 1)
+        assert repeat == envs.DMC_TASKS[(domain, task)]
+        assert entry["n_timesteps"] * repeat == 500_000 and entry["eval_freq"] * repeat == 10_000
+        assert entry["batch_size"] == 256
+        assert (entry["env_kwargs"]["videos"], entry["eval_env_kwargs"]["videos"]) == ("train", "test")
+
+
+def manager(algo: str, tmp_path: Path, **kwargs):
+    from rl_zoo3.exp_manager import ExperimentManager
+
+    return ExperimentManager(argparse.Namespace(algo=algo), algo, ENV_ID, str(tmp_path), **kwargs)
+
+
+def test_project_yaml_is_default_and_conf_file_overrides(tmp_path):
+    ours = manager("drq_dsr", tmp_path)
+    assert Path(ours.config) == zoo.hyperparams_file("drq_dsr")
+    hyperparams, saved = ours.read_hyperparameters()
+    assert hyperparams["batch_size"] == 256 and "eval_freq" not in hyperparams  # the extras are not model args
+    assert (ours.eval_freq, ours.n_eval_episodes) == (2500, 10) and saved["eval_env_kwargs"] == {"videos": "test"}
+
+    custom = tmp_path / "custom.yml"
+    custom.write_text(yaml.safe_dump({ENV_ID: {"policy": "CnnPolicy", "n_timesteps": 10, "batch_size": 8}}))
+    overridden = manager("drq_dsr", tmp_path, config=str(custom))
+    assert overridden.config == str(custom)
+    assert overridden.read_hyperparameters()[0]["batch_size"] == 8
+
+    explicit = manager("drq", tmp_path, eval_freq=777, n_eval_episodes=2)  # as --eval-freq / --eval-episodes
+    explicit.read_hyperparameters()
+    assert (explicit.eval_freq, explicit.n_eval_episodes) == (777, 2)
+
+    stock = manager("sac", tmp_path)  # other algorithms keep rl-zoo3's own files
+    assert Path(stock.config).parent != zoo.hyperparams_dir() and not hasattr(stock, "_sb3_dsr")
+
+
+# ------------------------------------------------------------------------------------- train/enjoy/video
+def test_train_writes_logs_config_and_evaluations(trained):
+    root = trained["root"]
+    for algo in ("drq_dsr", "drq"):
+        directory = run_dir(root, algo)
+        output = trained[algo]
+        assert f"Loading hyperparameters from: {zoo.hyperparams_file(algo)}" in output
+        assert f"Saving to logs/{algo}/{ENV_ID}_1" in output
+        with np.load(directory / "evaluations.npz") as evaluations:
+            assert list(evaluations["timesteps"]) == list(range(EVAL_FREQ, N_STEPS + 1, EVAL_FREQ))
+            assert evaluations["results"].shape == (N_STEPS // EVAL_FREQ, 1)
+            assert np.all(evaluations["ep_lengths"] == 1000 // 8)  # whole 1000-physics-step episodes
+        config = yaml.load((directory / ENV_ID / "config.yml").read_text(), Loader=yaml.UnsafeLoader)
+        assert config["batch_size"] == 16 and config["learning_rate"] == 5e-4 and config["ent_coef"] == "auto_0.1"
+        assert ("dsr_kwargs" in config) == (algo == "drq_dsr")
+        args = yaml.load((directory / ENV_ID / "args.yml").read_text(), Loader=yaml.UnsafeLoader)
+        assert (args["algo"], args["env"], args["seed"]) == (algo, ENV_ID, 3)
+        run = json.loads((directory / zoo.RUN_FILE).read_text())
+        assert run["env_kwargs"] == {"action_repeat": 8, "size": 48}
+        assert run["eval_env_kwargs"] == {"action_repeat": 8, "size": 48, "videos": "test"}  # unseen videos
+        monitor = (directory / "0.monitor.csv").read_text().splitlines()
+        assert len(monitor) == 2 + N_STEPS // 125  # two header lines, then one row per finished episode
+        with zipfile.ZipFile(directory / f"{ENV_ID}.zip") as archive:
+            assert json.loads(archive.read("data"))["num_timesteps"] == N_STEPS
+
+
+def test_loading_for_inference_reserves_no_replay_memory(trained):
+    import rl_zoo3.utils
+
+    model_zip = run_dir(trained["root"], "drq_dsr") / f"{ENV_ID}.zip"
+    model = rl_zoo3.utils.ALGOS["drq_dsr"].load(model_zip, buffer_size=100_000, device="cpu")
+    assert isinstance(model.replay_buffer, SequenceReplayBuffer)
+    assert model.replay_buffer.nbytes == 0
+    projected = SequenceReplayBuffer.projected_nbytes(100_000, model.observation_space, model.action_space)
+    assert projected > 200 * 2**20  # what an eager buffer of the YAML's size would have taken
+
+
+def test_enjoy_and_record_video(trained):
+    root = trained["root"]
+    common = ["--env", ENV_ID, "-f", "logs", "--exp-id", "1"]
+    enjoy = start("rl_zoo3.enjoy", "--algo", "drq_dsr", *common, "--no-render", "-n", "130", cwd=root)
+    video = start("rl_zoo3.record_video", "--algo", "drq", *common, "-n", "20", cwd=root)
+    enjoy_output, _ = finish(enjoy), finish(video)
+    assert "Mean episode length: 125.00" in enjoy_output
+    videos = list((run_dir(root, "drq") / "videos").glob("*.mp4"))
+    assert len(videos) == 1 and videos[0].stat().st_size > 1000
+
+
+def test_eval_callback_records_episode_metrics_atomically_and_round_trips(tmp_path):
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from envs.driving import episode_metrics
+    from sb3_dsr.zoo_callbacks import AtomicEvalCallback
+
+    kwargs = dict(frame_height=32, frame_width=96, max_episode_steps=12)
+    train_env = make_vec_env("DrivingDistracted-v0", env_kwargs=kwargs, seed=0)
+    eval_env = make_vec_env("DrivingDistracted-v0", env_kwargs={**kwargs, "distractions": "test"}, seed=1)
+
+    def callback(log_path: Path) -> AtomicEvalCallback:
+        return AtomicEvalCallback(
+            eval_env, n_eval_episodes=2, eval_freq=10, log_path=str(log_path), metrics_fn=episode_metrics, verbose=0
+        )
+
+    evaluation = callback(tmp_path)
+    model = DrQ(
+        "CnnPolicy", train_env, buffer_size=200, batch_size=8, learning_starts=10, policy_kwargs=dict(net_arch=[16])
+    )
+    model.learn(20, callback=evaluation)
+    with np.load(tmp_path / "evaluations.npz") as logged:
+        assert list(logged["timesteps"]) == [10, 20]
+        # The metrics belong to the very episodes whose returns and lengths rl-zoo3 logs.
+        np.testing.assert_array_equal(logged["metric_steps"], logged["ep_lengths"])
+        np.testing.assert_allclose(logged["metric_reward"], logged["results"], atol=1e-4)
+        assert logged["metric_distance"].shape == (2, 2)
+        saved = {key: logged[key].copy() for key in logged.files}
+    assert not [p.name for p in tmp_path.iterdir() if ".tmp-" in p.name]  # atomic writes leave nothing behind
+    state = json.loads(json.dumps(evaluation.state_dict()))  # plain JSON
+    restored = callback(tmp_path / "restored")
+    restored.load_state_dict(state)
+    assert restored.best_mean_reward == evaluation.best_mean_reward
+    with np.load(tmp_path / "restored" / "evaluations.npz") as logged:
+        assert sorted(logged.files) == sorted(saved)
+        for key, value in saved.items():
+            np.testing.assert_allclose(logged[key], value)
+
+
+# ---------------------------------------------------------------------------------------------- packaging
+@pytest.mark.skipif(not (ROOT / "setup.py").is_file(), reason="setup.py (the .pth/YAML packaging) not added yet")
+def test_wheels_ship_the_hook_and_the_yaml(tmp_path):
+    source = tmp_path / "src"
+    shutil.copytree(
+        ROOT,
+        source,
+        ignore=shutil.ignore_patterns(".venv", ".git", "logs", "*.egg-info", "build", "dist", "__pycache__"),
+    )
+    wheels = {}
+    for kind in ("wheel", "editable"):  # what pip install . / pip install -e . build (one process each)
+        out = tmp_path / kind
+        out.mkdir()
+        build = f"from setuptools import build_meta as b; import sys; print(b.build_{kind}(sys.argv[1]))"
+        subprocess.run([sys.executable, "-c", build, str(out)], cwd=source, check=True, capture_output=True)
+        (wheel,) = out.glob("*.whl")
+        wheels[kind] = zipfile.ZipFile(wheel).namelist()
+    regular, editable = wheels["wheel"], wheels["editable"]
+    assert "sb3_dsr_zoo.pth" in regular and "sb3_dsr_zoo.pth" in editable
+    assert {"sb3_dsr/hyperparams/drq.yml", "sb3_dsr/hyperparams/drq_dsr.yml"} <= set(regular)
