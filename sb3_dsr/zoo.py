@@ -208,14 +208,10 @@ def _prepare_run_dir_for_resume(run_dir: Path, checkpoint: Any) -> dict[str, Any
 
 def _copy_for_restore(path: Path) -> Path:
     """A hard link (or copy) of ``path`` under a temporary name, so the snapshot itself survives."""
-    import shutil
+    from sb3_dsr.zoo_callbacks import link_or_copy
 
     tmp = path.with_name(f"{path.name}.restore-{os.getpid()}")
-    tmp.unlink(missing_ok=True)
-    try:
-        os.link(path, tmp)
-    except OSError:
-        shutil.copyfile(path, tmp)
+    link_or_copy(path, tmp)
     return tmp
 
 

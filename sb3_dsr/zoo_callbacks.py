@@ -302,16 +302,21 @@ class ResumableCheckpointCallback(CheckpointCallback):
                     path.unlink(missing_ok=True)
 
 
+def link_or_copy(source: Path, destination: Path) -> None:
+    """Hard-link ``source`` to ``destination`` where the file system allows it, else copy it."""
+    destination.unlink(missing_ok=True)
+    try:
+        os.link(source, destination)
+    except OSError:
+        import shutil
+
+        shutil.copyfile(source, destination)
+
+
 def _snapshot(source: Path, target: Path) -> None:
     """A hard link when the file system allows one (the best model is replaced, never rewritten in place)."""
     if target.exists() and os.path.samefile(source, target):
         return  # (renaming a link onto another link of the same file would do nothing)
     tmp = target.with_name(f"{target.name}.tmp-{os.getpid()}")
-    tmp.unlink(missing_ok=True)
-    try:
-        os.link(source, tmp)
-    except OSError:
-        import shutil
-
-        shutil.copyfile(source, tmp)
+    link_or_copy(source, tmp)
     os.replace(tmp, target)
