@@ -3,7 +3,9 @@
 A point (a bright square) moves in the unit square under a velocity action and is rewarded for
 approaching a goal (a ring at the centre). Optionally the background is random texture noise drawn
 from disjoint "train" and "test" palettes, so a representation can be checked for what it keeps
-(the state) and what it ignores (the background) on backgrounds it never saw.
+(the state) and what it ignores (the background) on backgrounds it never saw. With ``background_pool=K``
+the backgrounds are a fixed set of K images per split (like the few fixed training videos of the
+Distracting Control Suite), so that fresh images of the same palette are backgrounds training never saw.
 """
 
 from __future__ import annotations
@@ -32,6 +34,10 @@ class PixelPointMassEnv(gym.Env):
         ("acceleration").
     :param dynamics: "velocity" (the action sets the velocity; the state is the position) or "acceleration"
         (the action is a force; the state is position and velocity, and the point bounces off the walls).
+    :param background_pool: None (default): every background is a fresh random image. An int K: the split's
+        backgrounds are K fixed images, made once from ``background_pool_seed`` and the split alone (the same
+        in every env instance, whatever the reset seeds), and every redraw picks one of them at random.
+    :param background_pool_seed: seed of the pool's images; different seeds give different (unseen) pools.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
@@ -46,6 +52,8 @@ class PixelPointMassEnv(gym.Env):
         step_size: float = 0.15,
         dynamics: str = "velocity",
         render_mode: str | None = None,
+        background_pool: int | None = None,
+        background_pool_seed: int = 0,
     ) -> None:
         if dynamics not in DYNAMICS:
             raise ValueError(f"Unknown dynamics {dynamics!r}: choose one of {DYNAMICS}")
@@ -53,6 +61,13 @@ class PixelPointMassEnv(gym.Env):
             raise ValueError(f"Unknown background {background!r}: choose one of {BACKGROUNDS}")
         if size < 16:
             raise ValueError(f"size must be >= 16 pixels, got {size}")
+        if background_pool is not None:
+            if isinstance(background_pool, bool) or not isinstance(background_pool, int) or background_pool < 1:
+                raise ValueError(
+                    f"background_pool must be None or an int >= 1 (images per split), got {background_pool!r}"
+                )
+            if background is None:
+                raise ValueError("background_pool needs a noise background: pass background='train' or 'test'")
         self.size = size
         self.frame_stack = frame_stack
         self.episode_steps = episode_steps
@@ -69,6 +84,12 @@ class PixelPointMassEnv(gym.Env):
         self._frames: list[np.ndarray] = []
         self._steps = 0
         self._background = np.zeros((3, size, size), dtype=np.uint8)
+        self.background_pool = background_pool
+        self.background_pool_seed = background_pool_seed
+        self._pool: list[np.ndarray] = []
+        if background_pool is not None:
+            pool_rng = np.random.default_rng((background_pool_seed, BACKGROUNDS.index(background)))
+            self._pool = [self._noise_image(pool_rng) for _ in range(background_pool)]
 
     @property
     def state(self) -> np.ndarray:
@@ -77,17 +98,23 @@ class PixelPointMassEnv(gym.Env):
             return self.position.copy()
         return np.concatenate([self.position, self.velocity])
 
-    def _draw_background(self) -> None:
-        if self.background is None:
-            self._background[:] = 0
-            return
+    def _noise_image(self, rng: np.random.Generator) -> np.ndarray:
+        """One random background of this split's palette, (3, size, size) in 4x4-pixel blocks."""
         # Train and test palettes are disjoint: train noise is reddish-green, test noise bluish-purple.
-        coarse = self.np_random.integers(0, 160, size=(3, self.size // 4, self.size // 4))
+        coarse = rng.integers(0, 160, size=(3, self.size // 4, self.size // 4))
         if self.background == "train":
             coarse[2] //= 4
         else:
             coarse[1] //= 4
-        self._background[:] = np.kron(coarse, np.ones((1, 4, 4), dtype=np.int64))[:, : self.size, : self.size]
+        return np.kron(coarse, np.ones((1, 4, 4), dtype=np.int64))[:, : self.size, : self.size]
+
+    def _draw_background(self) -> None:
+        if self.background is None:
+            self._background[:] = 0
+        elif self._pool:
+            self._background[:] = self._pool[int(self.np_random.integers(len(self._pool)))]
+        else:
+            self._background[:] = self._noise_image(self.np_random)
 
     def _frame(self) -> np.ndarray:
         frame = self._background.copy()
