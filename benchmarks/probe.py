@@ -1,25 +1,26 @@
 """The linear-probe comparison of ``tests/test_probe.py`` over several seeds and DSR variants.
 
-Every row trains on ``PixelPointMassEnv(size=24, background="train", background_pool=4)`` (noise
-backgrounds from a fixed pool of 4 images, redrawn every step) for the same number of environment steps and
-gradient updates, then fits a ridge probe from the frozen latent to the true state (the position) on the
-training backgrounds and reports its normalised MSE (MSE / state variance: 0 perfect, 1 no information):
+Every row trains on ``PixelPointMassEnv(size=24, background="train")`` (a fresh noise image every step; with
+``--pool K`` a fixed pool of K images instead) for the same number of environment steps and gradient updates,
+then fits a ridge probe from the frozen latent to the true state (the position) on latents of the training
+distribution and reports its normalised MSE (MSE / state variance: 0 perfect, 1 no information):
 
-* ``seen``: other episodes on the training backgrounds;
+* ``seen`` (only with ``--pool``): other episodes on the pool's images;
 * ``unseen``: fresh images of the training palette that training never saw (the test's assertion);
 * ``test pal.``: fresh images of the disjoint "test" palette (colours never seen in training);
 * ``test refit``: a probe cross-fit on the test-palette latents themselves (linear decodability there);
 * ``bg share``: the share of the latent's variance that the background explains at a fixed state history
   (unseen train-palette images; lower = more background-invariant);
 * ``inverse``: the DSR inverse loss logged at the end (its constant-prediction level is about 3.5 with the
-  paper's MSE, 1.27 with smooth L1), ``return``: mean training return of the last 20 episodes.
+  paper's MSE, 1.27 with smooth L1), ``forward_kl``: the logged forward KL, ``return``: mean training return
+  of the last 20 episodes (a random policy gets about 8.7).
 
 Cells are mean +- standard deviation over the seeds; ``wins`` counts the seeds where the row's ``unseen``
 error is below DrQ's with the same seed. The protocol (datasets, probe, agent settings) is imported from the
-test module, so both measure the same thing. Run (about 15 minutes on 2 cores with the defaults)::
+test module, so both measure the same thing. Run (about 10 minutes on 2 cores with the defaults)::
 
     python benchmarks/probe.py --seeds 0 1 2 3 4 --workers 2
-    python benchmarks/probe.py --pool 0            # train on fresh images too (no fixed pool)
+    python benchmarks/probe.py --pool 4 --variants drq dsr    # train on 4 fixed images, score on fresh ones
     python benchmarks/probe.py --variants drq dsr inverse_only reward_only --steps 1000
     python benchmarks/probe.py --gradients --seeds 0 --variants paper reference1 dsr   # why "paper" fails
 """
@@ -68,10 +69,24 @@ VARIANTS: dict[str, tuple[str, dict[str, Any] | str | None]] = {
     "inverse_only": ("DrQDSR inverse only", {"use_forward": False, "use_reward": False}),
     "reward_only": ("DrQDSR reward only", {"use_forward": False, "use_inverse": False}),
     "paper_kl_mean": ('DrQDSR "paper", kl_reduction="mean"', {"kl_reduction": "mean"}),
+    "paper_kl_mean_no_rec": (
+        'DrQDSR "paper", kl_reduction="mean", reconstruction_weight=0',
+        {"kl_reduction": "mean", "reconstruction_weight": 0.0},
+    ),
     "paper_forward_0.01": ('DrQDSR "paper", forward_weight=0.01', {"forward_weight": 0.01}),
 }
 DEFAULT_VARIANTS = ("drq", "dsr", "paper", "reference1")
-COLUMNS = ("seen", "unseen", "test_palette", "test_palette_refit", "bg_share", "inverse", "return", "seconds")
+COLUMNS = (
+    "seen",
+    "unseen",
+    "test_palette",
+    "test_palette_refit",
+    "bg_share",
+    "inverse",
+    "forward_kl",
+    "return",
+    "seconds",
+)
 
 
 def background_share(
@@ -118,6 +133,7 @@ def run_one(job: tuple[str, int, int, int]) -> dict[str, Any]:
     result["bg_share"] = background_share(model.policy.encoder, unseen_env)
     logged = model.logger.name_to_value
     result["inverse"] = logged.get("train/dsr_inverse", float("nan"))
+    result["forward_kl"] = logged.get("train/dsr_forward_kl", float("nan"))
     returns = [info["r"] for info in model.ep_info_buffer]
     result["return"] = float(np.mean(returns[-20:])) if returns else float("nan")
     result["seconds"] = seconds

@@ -1,23 +1,23 @@
 """A linear probe of the learned latent: does DSR's auxiliary loss make the encoder keep the true state
 better than DrQ alone, on backgrounds that training never saw?
 
-The task is ``PixelPointMassEnv`` (24x24, 3 stacked frames, the state is the point's position) with a
-random-noise background redrawn at every step. Training sees a fixed pool of 4 background images (the toy
-counterpart of the Distracting Control Suite's few training videos); the probe is scored on fresh images
-of the same palette, which no training step saw. DrQ and DrQDSR train with the same seed, budget and
-number of gradient updates; then a ridge regression from the frozen encoder's latent to the state is fit
-on latents of the training backgrounds and scored (MSE / variance of the state) on unseen backgrounds.
+The task is ``PixelPointMassEnv`` (24x24, 3 stacked frames, velocity actions; the state is the point's
+position) with a random-noise background of the "train" palette, a fresh image at every step. DrQ and DrQDSR
+train with the same seed, agent settings and number of gradient updates (1400). Then a ridge regression from
+the frozen encoder's latent to the state is fit on random-action episodes of the training distribution and
+scored (MSE / state variance) on episodes whose background images no training step saw.
 
-What the investigation behind this test found (numbers: ``python benchmarks/probe.py``, docs/readme_probe.md):
+What the investigation behind this test measured (``python benchmarks/probe.py``; docs/readme_probe.md):
 
-* DrQDSR with ``dsr_kwargs={"use_forward": False}`` (the reward and inverse Fourier terms of eq. 11-13 with
-  the paper preset's other settings) predicts the state better than DrQ on unseen backgrounds of the
-  training palette, in every seed measured. That is the direction this test asserts.
-* With the forward term of the paper preset (KL summed over 50 latent dims and the reconstruction term,
-  both unbounded MSE/KL) the DSR gradient in the encoder starts ~10x the critic's and stays several times
-  larger; the inverse head never gets below the constant-prediction loss and the probe is worse than DrQ.
-* On the disjoint "test" palette (colours training never showed) no DSR variant beats DrQ reliably: that
-  is colour extrapolation, which none of DSR's terms addresses. The test reports but does not assert it.
+* DrQDSR with ``dsr_kwargs={"use_forward": False}`` (DSR's reward and inverse Fourier terms, eq. 11-13, with
+  the paper preset's other settings) predicts the state better than DrQ on those unseen backgrounds in 5/5
+  seeds (0.149 +- 0.032 against 0.252 +- 0.044). That is the direction asserted here, with seed 0.
+* That is faster representation learning, not robustness to a shift. Trained on a fixed pool of 4 images and
+  scored on fresh ones, DSR wins 4/5 at 1400 updates and 2/5 at 2900. On the disjoint "test" palette, no DSR
+  variant beats DrQ. The test reports the test-palette numbers but does not assert them.
+* With the paper preset's forward term (KL summed over the latent dims plus the reconstruction term), DSR's
+  gradient in the encoder is 14-22x the critic's for the first 700 updates. The inverse head stays at the
+  constant-prediction loss and the probe is far worse than DrQ's (0/5 seeds).
 
 The probe helpers here are shared with ``benchmarks/probe.py``, which repeats the comparison over seeds.
 """
