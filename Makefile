@@ -12,7 +12,7 @@ SEED ?= 0
 LOGDIR ?= logs
 THREADS ?= 1
 
-.PHONY: install test test-fast test-zoo-oldest footage video-table davis driving-reference lint format train bench-train bench-speed bench-memory bench-zoo-hook bench-envs obs-grid driving-strip bench-dmc bench-driving bench-mini bench-smoke collect report clean
+.PHONY: install test test-fast test-zoo-oldest footage video-table davis driving-reference lint format train bench-train bench-speed bench-memory bench-zoo-hook bench-envs obs-grid driving-strip bench-dmc bench-driving bench-mini bench-smoke collect evidence report clean
 
 # An editable install cannot carry the rl-zoo3 start-up hook (sb3_dsr_zoo.pth): install-hook writes it.
 $(STAMP): setup.cfg setup.py constraints.txt
@@ -88,6 +88,7 @@ bench-driving: $(STAMP)
 bench-mini: JOBS = 2
 bench-mini: $(STAMP)
 	$(RUNNER) mini --root $(LOGDIR)/mini --results $(RESULTS)/mini
+	$(PYTHON) -m sb3_dsr.experiments.evidence mini --root $(LOGDIR)/mini --results $(RESULTS)/mini
 # The pipeline end to end in about half an hour: reacher-easy x 2 seeds x {drq, drq_dsr}, 12K frames.
 bench-smoke: $(STAMP)
 	$(RUNNER) smoke --root $(LOGDIR)/smoke --results $(RESULTS)/smoke
@@ -95,7 +96,13 @@ bench-smoke: $(STAMP)
 GRID ?= mini
 collect: $(STAMP)
 	$(RUNNER) $(GRID) --root $(LOGDIR)/$(GRID) --results $(RESULTS)/$(GRID) --collect-only
-# Markdown tables (mean ± s.e., best and final evaluation; IQM with 95% bootstrap CI) and learning curves.
+# State probe, background-invariance score and t-SNE of every finished DistractingDMC run of GRID whose model is
+# here, into results/GRID (what is there is skipped; `make bench-mini` ends with it).
+evidence: $(STAMP)
+	$(PYTHON) -m sb3_dsr.experiments.evidence $(GRID) --root $(LOGDIR)/$(GRID) --results $(RESULTS)/$(GRID) \
+		--threads $(THREADS)
+# Markdown tables (mean ± s.e., best and final evaluation; IQM with 95% bootstrap CI; probe, invariance and
+# t-SNE tables where the evidence step wrote them) and learning curves.
 REPORT_IN ?= $(RESULTS)/$(GRID)
 REPORT_OUT ?= reports/$(GRID)
 report: $(STAMP)

@@ -327,6 +327,7 @@ def test_curl_learns_point_mass():
 TINY = dict(buffer_size=1000, batch_size=8, learning_starts=100, policy_kwargs=dict(net_arch=[64, 64]))
 
 
+@pytest.mark.slow
 def test_curl_trains_and_predicts_on_distracting_dmc_reacher():
     env = gym.make("DistractingDMC-reacher-easy-v0")
     model = CURL("CnnPolicy", env, seed=0, **TINY)

@@ -68,8 +68,11 @@ def test_make_with_module_prefix():
         assert env.unwrapped.action_repeat == 4
 
 
+# reacher-easy in `make test-fast`, every registered task in `make test`.
 @pytest.mark.parametrize("videos", ["train", "test"])
-@pytest.mark.parametrize("env_id", ALL_IDS)
+@pytest.mark.parametrize(
+    "env_id", [i if i == "DistractingDMC-reacher-easy-v0" else pytest.param(i, marks=pytest.mark.slow) for i in ALL_IDS]
+)
 def test_gymnasium_and_sb3_check_env(env_id, videos):
     with closing(make(env_id, videos=videos, render_mode="rgb_array")) as env:
         with warnings.catch_warnings():

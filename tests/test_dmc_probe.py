@@ -370,6 +370,7 @@ def zoo_run(tmp_path_factory) -> Path:
 PROBE_ARGS = ["--episodes", "2", "--max-steps", "15", "--states", "12", "--backgrounds", "3"]
 
 
+@pytest.mark.slow  # trains a run (the zoo_run fixture)
 def test_probe_cli_on_a_trained_run(zoo_run, tmp_path, capsys):
     assert probe_main([str(zoo_run), "--env", ENV_ID, *PROBE_ARGS, "--out", str(tmp_path / "probe")]) == 0
     printed = capsys.readouterr().out
@@ -388,6 +389,7 @@ def test_probe_cli_on_a_trained_run(zoo_run, tmp_path, capsys):
     assert result["videos"]["train"] != result["videos"]["test"]
 
 
+@pytest.mark.slow  # trains a run (the zoo_run fixture)
 def test_tsne_cli_on_a_trained_run(zoo_run, tmp_path, capsys):
     pytest.importorskip("sklearn")
     out = tmp_path / "tsne.png"
@@ -428,6 +430,7 @@ def test_bare_zip_is_loaded_with_its_own_class_and_init_is_the_seeded_start(algo
 
 
 # --------------------------------------------------------------------------------------------- bad input
+@pytest.mark.slow  # trains a run (the zoo_run fixture)
 def test_run_folder_without_a_model(tmp_path, zoo_run):
     with pytest.raises(ProbeInputError, match="holds no final model .* train it to the end first"):
         resolve_model(tmp_path)
@@ -442,11 +445,13 @@ def test_run_folder_without_a_model(tmp_path, zoo_run):
     assert probe_main([str(tmp_path / "missing"), "--env", ENV_ID]) == 2
 
 
+@pytest.mark.slow  # trains a run (the zoo_run fixture)
 def test_model_of_another_observation_shape(zoo_run):
     with pytest.raises(ProbeInputError, match=r"shape \(9, 48, 48\), but this env gives \(9, 64, 64\).*size:48"):
         run_probe(zoo_run, ENV_ID, episodes=2, env_kwargs={"size": 64}, max_steps=2)
 
 
+@pytest.mark.slow  # trains a run (the zoo_run fixture)
 def test_env_that_is_not_distracting_dmc(zoo_run):
     with pytest.raises(ProbeInputError, match="DrivingDistracted-v0 is not a DistractingDMC environment"):
         make_dmc_env("DrivingDistracted-v0", {}, "test")

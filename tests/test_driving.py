@@ -267,6 +267,7 @@ print("highway_max", int(hw.render().max()))
 """
 
 
+@pytest.mark.slow  # two fresh interpreters
 @pytest.mark.parametrize("driver", [None, "dummy"])
 def test_renders_headless_on_a_machine_without_display(driver):
     env = {k: v for k, v in os.environ.items() if k not in ("SDL_VIDEODRIVER", "DISPLAY", "WAYLAND_DISPLAY")}
@@ -291,6 +292,7 @@ def test_renders_headless_on_a_machine_without_display(driver):
 # ---------------------------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("action_repeat", [1, 2])
 def test_reward_components_add_up_to_the_reward_every_step(action_repeat):
     env = make("train", action_repeat=action_repeat, max_episode_steps=150, start_speed=20.0)
@@ -347,6 +349,7 @@ def test_speed_decays_without_throttle_as_the_resistance_model_says():
     assert v < 20.0 - 200 * env.dt * 0.3  # it slowed down by more than the rolling resistance alone
 
 
+@pytest.mark.slow
 def test_idle_barely_moves():
     env = make(None, max_episode_steps=150)
     distances = []
@@ -461,6 +464,7 @@ def test_touching_the_guard_rail_is_a_contact_with_normal_impulse():
     assert ego.speed == pytest.approx(v * np.cos(theta) ** 2, rel=1e-9)
 
 
+@pytest.mark.slow
 def test_holding_one_lane_at_full_throttle_ends_in_collisions():
     for seed in (0, 1):
         env = make(None)

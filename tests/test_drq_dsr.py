@@ -60,7 +60,10 @@ class RecordingComputeLoss:
         return self.real(heads, config, z_window, actions, rewards, delta, q_inputs, mask, gamma)
 
 
-@pytest.mark.parametrize("name", list(ABLATIONS))
+# The paper preset in `make test-fast`; the reference preset and every ablation in `make test`.
+@pytest.mark.parametrize(
+    "name", [name if name == "paper" else pytest.param(name, marks=pytest.mark.slow) for name in ABLATIONS]
+)
 def test_learns_with_each_preset_and_ablation_and_logs_its_terms(name):
     model = small_model(ABLATIONS[name], seed=0)
     model.learn(80)

@@ -502,6 +502,7 @@ TINY = dict(
 )
 
 
+@pytest.mark.slow
 def test_pad_trains_on_distracting_dmc_and_adapts_on_its_test_videos():
     env = gym.make("DistractingDMC-reacher-easy-v0")
     model = PAD("CnnPolicy", env, seed=0, **TINY)

@@ -20,7 +20,7 @@ from stable_baselines3.common.save_util import load_from_pkl
 
 from envs.toy import PixelPointMassEnv
 from sb3_dsr import DrQ
-from sb3_dsr.experiments import report, runner
+from sb3_dsr.experiments import evidence, report, runner
 from sb3_dsr.experiments.grids import RunSpec
 from sb3_dsr.zoo.callbacks import CHECKPOINT_MANIFEST, ResumableCheckpointCallback, latest_checkpoint
 
@@ -34,6 +34,9 @@ TINY = (
 )  # fmt: skip
 N, SAVE_FREQ = 400, 100
 SPEC = RunSpec("drq_dsr", ENV_ID, seed=5, n_timesteps=N, save_freq=SAVE_FREQ, args=TINY)
+DRQ_SPEC = RunSpec("drq", ENV_ID, seed=5, n_timesteps=N, save_freq=SAVE_FREQ, args=TINY)
+TINY_PROBE = {"episodes": 2, "max_steps": 15, "n_states": 12, "n_backgrounds": 3}
+TINY_TSNE = {"n_states": 30, "episodes": 1, "max_steps": 15}
 
 
 def manifest(directory: Path) -> dict | None:
@@ -206,3 +209,53 @@ def test_resume_refuses_a_folder_without_run_file_or_checkpoint_and_says_why(tmp
     (tmp_path / zoo.RUN_FILE).write_text(json.dumps(run))
     with pytest.raises(zoo.ResumeError, match="no complete checkpoint"):
         zoo.resume(tmp_path)
+
+
+@pytest.mark.slow
+def test_evidence_step_probes_each_finished_run_once_and_sets_the_algorithms_side_by_side(grid_runs, tmp_path):
+    root, results = grid_runs["straight"], tmp_path / "results"  # DrQDSR is finished in root, DrQ not yet
+    specs = [SPEC, DRQ_SPEC]
+    tsne_name = f"tsne {ENV_ID} seed 5 (drq, drq_dsr)"
+    plan = {step.name: step.state for step in evidence.plan_evidence(specs, root, results)}
+    assert plan == {f"probe {SPEC.name}": "todo", f"probe {DRQ_SPEC.name}": "waiting", tsne_name: "waiting"}
+
+    assert runner.execute_run(root, DRQ_SPEC, 1, results=results).error is None
+    lines: list[str] = []
+    evidence.run_evidence(specs, root, results, TINY_PROBE, TINY_TSNE, log=lines.append)
+    for spec in specs:
+        result = json.loads(evidence.probe_path(results, spec).read_text())
+        assert (result["model"]["algo"], result["model"]["num_timesteps"], result["env"]) == (spec.algo, N, ENV_ID)
+        assert result["settings"]["episodes_per_set"] == 2 and result["env_kwargs"]["size"] == 48  # the run's own
+        assert set(result["probe"]) == set(result["invariance"]) == {"trained", "init"}
+        assert evidence.probe_path(results, spec).with_suffix(".md").is_file()
+    png, stats_path = evidence.tsne_paths(results, ENV_ID, 5)
+    stats = json.loads(stats_path.read_text())
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert list(stats["panels"]) == ["drq", "drq_dsr"] and stats["states"] == 30
+
+    # Run again: everything is in the results tree, nothing is redone.
+    before = {path: path.stat().st_mtime_ns for path in results.rglob("*") if path.is_file()}
+    again = evidence.run_evidence(specs, root, results, TINY_PROBE, TINY_TSNE, log=lines.append)
+    assert {step.state for step in again} == {"done"}
+    assert {path: path.stat().st_mtime_ns for path in results.rglob("*") if path.is_file()} == before
+
+    # The report shows each run's probe numbers as written, and the t-SNE figure.
+    text = report.write_report([results], tmp_path / "report", reps=200).read_text()
+    dsr = json.loads(evidence.probe_path(results, SPEC).read_text())
+    qpos = dsr["probe"]["trained"]["targets"]["qpos"]["test_transfer"]
+    share = dsr["invariance"]["trained"]["test_videos"]
+    row = next(line for line in text.splitlines() if line.startswith(f"| {ENV_ID} | drq_dsr | trained | 1 |"))
+    assert f"| {qpos:.3f} |" in row and f"| {share:.3f} |" in row
+    assert any(line.startswith(f"| {ENV_ID} | drq | random init | 1 |") for line in text.splitlines())
+    assert (tmp_path / "report" / f"tsne_{png.stem}.png").is_file() and f"tsne_{png.stem}.png" in text
+
+
+def test_evidence_dry_run_lists_waiting_steps_and_refuses_an_unknown_grid(tmp_path, capsys):
+    args = ["--root", str(tmp_path / "logs"), "--results", str(tmp_path / "results"), "--dry-run"]
+    assert evidence.main(["smoke", *args]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert len(out) == 4 + 2  # a probe per run (2 seeds x 2 algorithms), a t-SNE per seed
+    assert all(line.startswith("waiting") and "not finished (new)" in line for line in out if "probe" in line)
+    assert not (tmp_path / "results").exists()  # a dry run writes nothing
+    assert evidence.main(["nosuchgrid", *args]) == 2
+    assert "Unknown grid 'nosuchgrid'" in capsys.readouterr().err

@@ -117,7 +117,11 @@ TINY_POLICY_KWARGS = dict(net_arch=[16], features_dim=16, encoder_kwargs=dict(n_
 TINY_KWARGS = dict(batch_size=8)
 
 
-@pytest.fixture(params=ALGORITHMS, ids=str)
+# `make test-fast` runs the suite for DrQDSR (which goes through every DrQ code path); `make test` for all.
+@pytest.fixture(
+    params=[spec if spec.cls is DrQDSR else pytest.param(spec, marks=pytest.mark.slow) for spec in ALGORITHMS],
+    ids=str,
+)
 def algo(request: pytest.FixtureRequest) -> AlgorithmSpec:
     return request.param
 
@@ -190,7 +194,7 @@ sb3_equivalent = pytest.mark.sb3_equivalent
 
 
 @sb3_adapted
-@pytest.mark.parametrize("encoder", ["pixel_encoder", "batch_norm"])
+@pytest.mark.parametrize("encoder", ["pixel_encoder", pytest.param("batch_norm", marks=pytest.mark.slow)])
 def test_save_load(tmp_path, algo, encoder):
     """SB3's test_save_load; ``encoder="batch_norm"`` is sb3-contrib's case (integer tensors in the state dict,
     hence its ``rand_like``): get/set_parameters with exact_match, save, load on every device, learn again."""
@@ -871,7 +875,7 @@ def test_n_critics(algo, n_critics):
 
 
 @sb3_adapted
-@pytest.mark.parametrize("train_freq", [4, (4, "step"), (1, "episode")])
+@pytest.mark.parametrize("train_freq", [4, pytest.param((4, "step"), marks=pytest.mark.slow), (1, "episode")])
 def test_train_freq(tmp_path, algo, train_freq):
     """SB3's test_train_freq: step and episode train frequencies, kept across save/load."""
     model = make_model(
@@ -1469,7 +1473,7 @@ def test_eval_callback_chaining(tmp_path, algo):
 
 
 @sb3_equivalent
-@pytest.mark.parametrize("n_envs", [1, 2])
+@pytest.mark.parametrize("n_envs", [1, pytest.param(2, marks=pytest.mark.slow)])
 @pytest.mark.parametrize("truncate_last_trajectory", [False, True])
 def test_save_load_replay_buffer_truncate_last_traj(n_envs, tmp_path, recwarn, algo, truncate_last_trajectory):
     """SB3's test_her.py::test_save_load_replay_buffer. Equivalent: ``truncate_last_traj`` only acts on SB3's
@@ -1534,7 +1538,7 @@ def test_save_load_replay_buffer_truncate_last_traj(n_envs, tmp_path, recwarn, a
 
 
 @sb3_equivalent
-@pytest.mark.parametrize("n_envs", [1, 2])
+@pytest.mark.parametrize("n_envs", [1, pytest.param(2, marks=pytest.mark.slow)])
 @pytest.mark.parametrize("n_steps", [4, 5])
 @pytest.mark.parametrize("handle_timeout_termination", [False, True])
 def test_truncate_last_trajectory(n_envs, recwarn, algo, n_steps, handle_timeout_termination):

@@ -59,6 +59,7 @@ from sb3_dsr.analysis.runs import (
     parse_env_kwargs,
     resolve_model,
 )
+from sb3_dsr.common.atomic import atomic_path
 
 __all__ = [
     "EPISODES",
@@ -334,8 +335,6 @@ def to_markdown(result: dict[str, Any]) -> str:
 def write_outputs(result: dict[str, Any], out: str | Path) -> list[Path]:
     """Write the result as ``<out>.json`` and ``<out>.md`` (``out`` with or without either suffix), each
     through a temporary file and an atomic rename."""
-    from sb3_dsr.drq.drq import atomic_path
-
     out = Path(out)
     stem = out.with_suffix("") if out.suffix in (".json", ".md") else out
     written = []

@@ -38,6 +38,7 @@ from sb3_dsr.analysis.runs import (
     parse_env_kwargs,
     resolve_model,
 )
+from sb3_dsr.common.atomic import atomic_path, write_text_atomic
 
 __all__ = [
     "PAIRS_DRAWN",
@@ -48,7 +49,9 @@ __all__ = [
     "paired_observations",
     "pair_distance_ratio",
     "plot_tsne",
+    "run_tsne",
     "tsne_panels",
+    "write_tsne_outputs",
 ]
 
 #: States per figure (each drawn twice) by default, and the pairs joined by a segment in each panel.
@@ -170,8 +173,6 @@ def plot_tsne(panels: list[dict[str, Any]], out: str | Path, colour: str, title:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from sb3_dsr.drq.drq import atomic_path
-
     fig, axes = plt.subplots(1, len(panels), figsize=(5.2 * len(panels), 4.8), squeeze=False)
     n = panels[0]["n_states"]
     joined = np.random.default_rng(0).choice(n, size=min(PAIRS_DRAWN, n), replace=False)  # the same in every panel
@@ -199,6 +200,97 @@ def plot_tsne(panels: list[dict[str, Any]], out: str | Path, colour: str, title:
     return out
 
 
+def run_tsne(
+    paths: Sequence[str | Path],
+    env_id: str,
+    labels: Sequence[str] | None = None,
+    n_states: int = STATES,
+    episodes: int = 2,
+    colour: str = "value",
+    which: str = "final",
+    env_kwargs: dict[str, Any] | None = None,
+    max_steps: int | None = None,
+    seed: int = 0,
+    device: str = "auto",
+) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """The t-SNE panels of the models at ``paths`` (run folders or zips of one task) and their statistics.
+
+    :param paths: the runs, one panel each
+    :param env_id: the DistractingDMC ID they were trained on
+    :param labels: one label per run (default: the class names)
+    :param n_states: states, each drawn behind a training and a test video
+    :param episodes: episodes per action source (each model's policy, and random actions)
+    :param colour: see :func:`colour_values`
+    :param which: ``"final"`` or ``"best"`` model of a run folder
+    :param env_kwargs: env kwargs over the first run's (``videos`` is set here)
+    :param max_steps: agent steps per episode (``None``: whole episodes)
+    :param seed: seeds the episodes, backgrounds and t-SNE
+    :param device: torch device of the models
+    :return: ``(panels, stats)``: the panels for :func:`plot_tsne` and a JSON-ready summary
+    """
+    if labels is not None and len(labels) != len(paths):
+        raise ProbeInputError(f"--labels: give one per run ({len(paths)}), got {len(labels)}.")
+    specs = [resolve_model(path, which) for path in paths]
+    for spec in specs:
+        if spec.env_id is not None and spec.env_id != env_id:
+            raise ProbeInputError(f"{spec.run_dir} is a run of {spec.env_id}, not of {env_id}: pass runs of one task.")
+    kwargs = {**specs[0].env_kwargs, **(env_kwargs or {})}
+    kwargs.pop("videos", None)
+    models = [load_model(spec, device) for spec in specs]
+    labels = list(labels or [type(model).__name__ for model in models])
+    if len(set(labels)) != len(labels):
+        labels = [f"{label} ({i + 1})" for i, label in enumerate(labels)]
+    envs_by_split = {split: make_dmc_env(env_id, kwargs, split) for split in ("train", "test")}
+    try:
+        for model, spec in zip(models, specs, strict=True):
+            check_observation_space(model, envs_by_split["train"], spec)
+        parts = [
+            collect(
+                envs_by_split["test"],
+                episodes,
+                seed + 100_000 * (i + 1),
+                act=(lambda obs, m=model: m.predict(obs, deterministic=True)[0]),
+                source=f"policy:{label}",
+                max_steps=max_steps,
+            )
+            for i, (label, model) in enumerate(zip(labels, models, strict=True))
+        ]
+        parts.append(collect(envs_by_split["test"], episodes, seed, source="random", max_steps=max_steps))
+        pool = concatenate(parts)
+        rng = np.random.default_rng(seed)
+        rollouts = pool.subset(np.sort(rng.choice(len(pool), size=min(n_states, len(pool)), replace=False)))
+        panels = tsne_panels(dict(zip(labels, models, strict=True)), envs_by_split, rollouts, colour, seed)
+    finally:
+        for env in envs_by_split.values():
+            env.close()
+    stats = {
+        "env": env_id,
+        "runs": [str(spec.zip_path) for spec in specs],
+        "states": len(rollouts),
+        "colour": colour,
+        "seed": seed,
+        "panels": {
+            p["label"]: {k: p[k] for k in ("class", "pair_distance_ratio", "tsne_pair_distance_ratio")} for p in panels
+        },
+    }
+    return panels, stats
+
+
+def write_tsne_outputs(
+    panels: list[dict[str, Any]], stats: dict[str, Any], png: str | Path, json_path: str | Path | None = None
+) -> list[Path]:
+    """Write the figure (and the statistics, if ``json_path``), each atomically; returns the paths written."""
+    written = [
+        plot_tsne(
+            panels, png, stats["colour"], title=f"{stats['env']}: the same states behind training and test videos"
+        )
+    ]
+    if json_path is not None:
+        write_text_atomic(json_path, json.dumps(stats, indent=2) + "\n")
+        written.append(Path(json_path))
+    return written
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m sb3_dsr.analysis.tsne RUN_A RUN_B ... --env ID --out FILE.png``"""
     parser = argparse.ArgumentParser(
@@ -221,74 +313,29 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--device", default="auto")
     args = parser.parse_args(argv)
     try:
-        if args.labels is not None and len(args.labels) != len(args.runs):
-            raise ProbeInputError(f"--labels: give one per run ({len(args.runs)}), got {len(args.labels)}.")
-        specs = [resolve_model(path, args.model) for path in args.runs]
-        for spec in specs:
-            if spec.env_id is not None and spec.env_id != args.env:
-                raise ProbeInputError(
-                    f"{spec.run_dir} is a run of {spec.env_id}, not of {args.env}: pass runs of one task."
-                )
-        kwargs = {**specs[0].env_kwargs, **parse_env_kwargs(args.env_kwargs)}
-        kwargs.pop("videos", None)
-        models = [load_model(spec, args.device) for spec in specs]
-        labels = args.labels or [type(model).__name__ for model in models]
-        if len(set(labels)) != len(labels):
-            labels = [f"{label} ({i + 1})" for i, label in enumerate(labels)]
-        envs_by_split = {split: make_dmc_env(args.env, kwargs, split) for split in ("train", "test")}
-        try:
-            for model, spec in zip(models, specs, strict=True):
-                check_observation_space(model, envs_by_split["train"], spec)
-            parts = [
-                collect(
-                    envs_by_split["test"],
-                    args.episodes,
-                    args.seed + 100_000 * (i + 1),
-                    act=(lambda obs, m=model: m.predict(obs, deterministic=True)[0]),
-                    source=f"policy:{label}",
-                    max_steps=args.max_steps,
-                )
-                for i, (label, model) in enumerate(zip(labels, models, strict=True))
-            ]
-            parts.append(
-                collect(envs_by_split["test"], args.episodes, args.seed, source="random", max_steps=args.max_steps)
-            )
-            pool = concatenate(parts)
-            rng = np.random.default_rng(args.seed)
-            rollouts = pool.subset(np.sort(rng.choice(len(pool), size=min(args.states, len(pool)), replace=False)))
-            panels = tsne_panels(
-                dict(zip(labels, models, strict=True)), envs_by_split, rollouts, args.colour, args.seed
-            )
-        finally:
-            for env in envs_by_split.values():
-                env.close()
+        panels, stats = run_tsne(
+            args.runs,
+            args.env,
+            labels=args.labels,
+            n_states=args.states,
+            episodes=args.episodes,
+            colour=args.colour,
+            which=args.model,
+            env_kwargs=parse_env_kwargs(args.env_kwargs),
+            max_steps=args.max_steps,
+            seed=args.seed,
+            device=args.device,
+        )
     except ProbeInputError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
-    path = plot_tsne(
-        panels, args.out, args.colour, title=f"{args.env}: the same states behind training and test videos"
-    )
-    print(f"wrote {path}")
-    stats = {
-        "env": args.env,
-        "runs": [str(spec.zip_path) for spec in specs],
-        "states": len(rollouts),
-        "colour": args.colour,
-        "panels": {
-            p["label"]: {k: p[k] for k in ("class", "pair_distance_ratio", "tsne_pair_distance_ratio")} for p in panels
-        },
-    }
+    for path in write_tsne_outputs(panels, stats, args.out, args.json):
+        print(f"wrote {path}")
     for label, panel in stats["panels"].items():
         print(
             f"{label}: pair distance ratio {panel['pair_distance_ratio']:.3f} (latent), "
             f"{panel['tsne_pair_distance_ratio']:.3f} (t-SNE plane)"
         )
-    if args.json:
-        from sb3_dsr.drq.drq import atomic_path
-
-        with atomic_path(args.json, ".json") as tmp:
-            tmp.write_text(json.dumps(stats, indent=2) + "\n")
-        print(f"wrote {args.json}")
     return 0
 
 

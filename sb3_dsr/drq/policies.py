@@ -23,6 +23,8 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 from torch.nn import functional as F
 
+from sb3_dsr.common.atomic import atomic_path
+
 PRECISIONS = ("auto", "fp32", "bf16")
 
 
@@ -231,8 +233,6 @@ def save_policy_atomically(policy: BasePolicy, path: str | pathlib.Path | io.Buf
     if not isinstance(path, (str, pathlib.Path)):
         BasePolicy.save(policy, path)  # type: ignore[arg-type]
         return
-    from sb3_dsr.drq.drq import atomic_path  # lazy: drq.py imports this module
-
     with atomic_path(path, "") as tmp:
         BasePolicy.save(policy, str(tmp))
 

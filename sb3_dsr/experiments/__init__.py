@@ -3,6 +3,8 @@
 * :mod:`sb3_dsr.experiments.grids`: the runs of the paper's tables (:class:`RunSpec`, :data:`GRIDS`);
 * :mod:`sb3_dsr.experiments.runner`: runs a grid (skip, resume, Ray) and collects finished runs into
   ``results/<grid>/`` (``python -m sb3_dsr.experiments.runner``);
+* :mod:`sb3_dsr.experiments.evidence`: the state probe, invariance score and t-SNE of every finished run, into
+  the same tree (``python -m sb3_dsr.experiments.evidence``);
 * :mod:`sb3_dsr.experiments.report`: tables and learning curves from ``results/`` or rl-zoo3 logs
   (``python -m sb3_dsr.experiments.report``).
 """
@@ -17,6 +19,8 @@ _PUBLIC_NAMES = {
     "GRIDS": "sb3_dsr.experiments.grids",
     "RunSpec": "sb3_dsr.experiments.grids",
     "grid": "sb3_dsr.experiments.grids",
+    "plan_evidence": "sb3_dsr.experiments.evidence",
+    "run_evidence": "sb3_dsr.experiments.evidence",
     "find_runs": "sb3_dsr.experiments.report",
     "write_report": "sb3_dsr.experiments.report",
     "RunFailed": "sb3_dsr.experiments.runner",

@@ -15,6 +15,10 @@ else from rl-zoo3's ``<env>/args.yml`` and the folder names. It writes into ``--
   (its maximum return) and of raw returns otherwise;
 * ``learning_curves.png`` (every task) and ``curve_<env>.png`` (one per task): evaluation return
   against environment frames (agent steps x action repeat), mean and standard error over seeds.
+* where :mod:`sb3_dsr.experiments.evidence` has written them (``probe.json`` in a run's folder,
+  ``tsne/*.json`` and ``.png``): the state probe and background-invariance scores per task and algorithm,
+  mean and standard error over seeds, and the t-SNE figures (copied into ``--out``) with their pair distance
+  ratios.
 
 Evaluations are those rl-zoo3 made during training (sb3-dsr's YAML: every 10K frames, 10 episodes, on the
 test videos). "Best" numbers pick the best of many noisy evaluations and are optimistic; "final" is not.
@@ -44,7 +48,9 @@ __all__ = [
     "mean_and_se",
     "normalized_score",
     "plot_curves",
+    "probe_table",
     "task_table",
+    "tsne_table",
     "write_report",
 ]
 
@@ -322,6 +328,99 @@ def aggregate_table(runs: Sequence[Run], reps: int = 50_000, seed: int = 0) -> t
     return "\n".join(lines), method
 
 
+# ------------------------------------------------------------------------------------------------- evidence
+#: The probe scores the report shows: (column, target group, metric), from each run's ``probe.json``.
+PROBE_COLUMNS = (
+    ("qpos, test transfer", "qpos", "test_transfer"),
+    ("qpos, test cross-fit", "qpos", "test_crossfit"),
+    ("qvel, test transfer", "qvel", "test_transfer"),
+    ("task, test transfer", "task", "test_transfer"),
+    ("reward, test transfer", "reward", "test_transfer"),
+)
+
+
+def _probe_files(roots: Iterable[str | Path]) -> list[dict[str, Any]]:
+    """The probe results below ``roots`` (written by :mod:`sb3_dsr.experiments.evidence`), with algo and seed."""
+    found = []
+    for root in roots:
+        for path in sorted(Path(root).rglob("probe.json")):
+            result = json.loads(path.read_text())
+            run_file = path.parent / "sb3_dsr_run.json"
+            run = json.loads(run_file.read_text()) if run_file.is_file() else {}
+            model = result.get("model", {})
+            found.append(
+                {
+                    "env": result["env"],
+                    "algo": run.get("algo") or model.get("algo") or "?",
+                    "seed": run.get("seed", model.get("seed")),
+                    "result": result,
+                }
+            )
+    return found
+
+
+def probe_table(roots: Iterable[str | Path]) -> str | None:
+    """Markdown: per task and algorithm, the state probe's normalised MSE and the background-variance share of
+    the trained encoder and of its random initialisation (the floor), mean ± s.e. over seeds."""
+    found = _probe_files(roots)
+    if not found:
+        return None
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = defaultdict(list)
+    for item in found:
+        groups[(item["env"], item["algo"])].append(item)
+    header = [name for name, _, _ in PROBE_COLUMNS] + ["background share, test videos", "latent std, test videos"]
+    lines = [
+        "| task | algorithm | encoder | seeds | " + " | ".join(header) + " |",
+        "|---|---|---|---|" + "---|" * len(header),
+    ]
+    for (env, algo), group in sorted(groups.items()):
+        for encoder in ("trained", "init"):
+            cells = []
+            for _, target, metric in PROBE_COLUMNS:
+                values = [
+                    item["result"]["probe"][encoder]["targets"][target][metric]
+                    for item in group
+                    if target in item["result"]["probe"][encoder]["targets"]
+                ]
+                cells.append(_fmt(*mean_and_se([v for v in values if v is not None]), digits=3))
+            shares = [item["result"]["invariance"][encoder].get("test_videos") for item in group]
+            cells.append(_fmt(*mean_and_se([v for v in shares if v is not None]), digits=3))
+            stds = [item["result"]["probe"][encoder]["latent_std"]["test"] for item in group]
+            cells.append(_fmt(*mean_and_se(stds), digits=3))
+            label = "trained" if encoder == "trained" else "random init"
+            lines.append(f"| {env} | {algo} | {label} | {len(group)} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def tsne_table(roots: Iterable[str | Path], out_dir: Path) -> tuple[str, list[Path]] | None:
+    """Markdown: the t-SNE figures below ``roots`` (copied into ``out_dir``) with each panel's pair distance
+    ratio; ``None`` if there are none."""
+    import shutil
+
+    rows, pictures = [], []
+    for root in roots:
+        for path in sorted(Path(root).rglob("tsne/*.json")):
+            stats = json.loads(path.read_text())
+            png = path.with_suffix(".png")
+            if png.is_file():
+                target = out_dir / f"tsne_{png.stem}.png"
+                shutil.copyfile(png, target)
+                pictures.append(target)
+            for label, panel in stats["panels"].items():
+                rows.append(
+                    f"| {stats['env']} | {stats.get('seed', '')} | {label} | {panel['pair_distance_ratio']:.3f} "
+                    f"| {panel['tsne_pair_distance_ratio']:.3f} | {stats['states']} |"
+                )
+    if not rows:
+        return None
+    lines = [
+        "| task | seed | algorithm | pair distance ratio (latent) | pair distance ratio (t-SNE plane) | states |",
+        "|---|---|---|---|---|---|",
+        *rows,
+    ]
+    return "\n".join(lines), pictures
+
+
 # ---------------------------------------------------------------------------------------------------- plots
 def curve(group: Sequence[Run]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Frames, mean, s.e. and count over the group's runs of the mean evaluation return at each frame count."""
@@ -420,6 +519,35 @@ def write_report(roots: Sequence[str | Path], out_dir: str | Path, reps: int = 5
     metrics = metrics_table(runs)
     if metrics:
         parts += ["## Per-episode metrics at the final evaluation", "", metrics, ""]
+    probes = probe_table(roots)
+    if probes:
+        parts += [
+            "## What the encoders keep: state probe and background invariance",
+            "",
+            "On each run's final model (`python -m sb3_dsr.experiments.evidence`): normalised MSE of a ridge "
+            "read-out of the true state from the frozen latent (0 = perfect, 1 = no better than the mean; "
+            "*transfer* is fit on training-video episodes and scored on unseen test-video ones, *cross-fit* fit "
+            "and scored on held-out test-video episodes), and the share of latent variance due to the background "
+            "alone at a fixed state (0 = the background is ignored). *Random init* is the same network before "
+            "training, the floor.",
+            "",
+            probes,
+            "",
+        ]
+    tsne = tsne_table(roots, out)
+    if tsne:
+        table, tsne_pictures = tsne
+        parts += [
+            "## t-SNE: the same states behind training and test videos",
+            "",
+            "Pair distance ratio: median latent distance between the two renderings of one state over that "
+            "between renderings of different states (0 = background ignored, about 1 = it dominates).",
+            "",
+            table,
+            "",
+            *[f"![{p.stem}]({p.name})" for p in tsne_pictures],
+            "",
+        ]
     parts += [
         "## Aggregate",
         "",

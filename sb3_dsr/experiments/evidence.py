@@ -1,0 +1,200 @@
+"""The evidence step of a grid: the state probe, background-invariance score and t-SNE of every finished run.
+
+    python -m sb3_dsr.experiments.evidence mini               # every finished DistractingDMC run of the grid
+    python -m sb3_dsr.experiments.evidence mini --dry-run     # what would be done
+    make evidence GRID=mini
+
+The probe needs the run's final model, and models stay in the log root (they are not committed), so this runs
+on the machine that trained the runs, after them (``make bench-mini`` does it once the grid is through). Its
+outputs go into the results tree beside each run's evaluations and are committed with them:
+
+* ``RESULTS/<algo>/<env>/seed_<seed>/probe.json`` and ``probe.md``: :func:`sb3_dsr.analysis.probe.run_probe`
+  with its default arguments (the protocol's "no selection": every run, its final model);
+* ``RESULTS/tsne/<env>_seed<seed>.png`` and ``.json``: :func:`sb3_dsr.analysis.tsne.run_tsne` of the runs of one
+  task and seed side by side (one panel per algorithm, in the grid's order), once all of them are finished.
+
+Whatever is already in the results tree is skipped, so the command can be run again at any time; a run that
+is not finished yet (or whose model is on another machine) is listed and left for later. ``make report``
+turns the probe and t-SNE files into tables (:mod:`sb3_dsr.experiments.report`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections import defaultdict
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from sb3_dsr.experiments.grids import ALGOS, RunSpec, grid
+from sb3_dsr.experiments.runner import results_dir, run_dir, run_status
+
+__all__ = ["PROBE_STEM", "TSNE_DIR", "EvidenceStep", "plan_evidence", "probe_path", "run_evidence", "tsne_paths"]
+
+#: The probe's outputs in a run's results folder: ``probe.json`` and ``probe.md``.
+PROBE_STEM = "probe"
+#: The t-SNE figures' folder in the results tree.
+TSNE_DIR = "tsne"
+_DMC_PREFIX = "DistractingDMC-"
+
+
+@dataclass(frozen=True)
+class EvidenceStep:
+    """One thing to do (or that waits): a probe of one run or a t-SNE of the runs of one task and seed."""
+
+    kind: str  # "probe" | "tsne"
+    specs: tuple[RunSpec, ...]
+    state: str  # "todo" | "done" | "waiting"
+    why: str = ""
+
+    @property
+    def name(self) -> str:
+        first = self.specs[0]
+        if self.kind == "probe":
+            return f"probe {first.name}"
+        return f"tsne {first.env} seed {first.seed} ({', '.join(s.algo for s in self.specs)})"
+
+
+def probe_path(results: str | os.PathLike, spec: RunSpec) -> Path:
+    """``probe.json`` of ``spec`` in the results tree."""
+    return results_dir(results, spec) / f"{PROBE_STEM}.json"
+
+
+def tsne_paths(results: str | os.PathLike, env: str, seed: int) -> tuple[Path, Path]:
+    """The figure and the statistics of the t-SNE of ``env``'s runs with ``seed``."""
+    stem = Path(results) / TSNE_DIR / f"{env}_seed{seed}"
+    return stem.with_suffix(".png"), stem.with_suffix(".json")
+
+
+def _model_here(root: str | os.PathLike, spec: RunSpec, results: str | os.PathLike) -> tuple[bool, str]:
+    """Whether the run's final model is in the log root, and if not why."""
+    status, _ = run_status(root, spec, None)
+    if status == "done":
+        return True, ""
+    collected, _ = run_status(root, spec, results)
+    if collected == "collected":
+        return False, f"finished elsewhere: its model is not under {run_dir(root, spec)}"
+    return False, f"not finished ({status})"
+
+
+def plan_evidence(specs: Sequence[RunSpec], root: str | os.PathLike, results: str | os.PathLike) -> list[EvidenceStep]:
+    """Every probe and t-SNE of the DistractingDMC runs in ``specs``, with its state."""
+    dmc = [spec for spec in specs if spec.env.startswith(_DMC_PREFIX)]
+    steps = []
+    available = {}
+    for spec in dmc:
+        here, why = _model_here(root, spec, results)
+        available[spec] = here
+        if probe_path(results, spec).is_file():
+            steps.append(EvidenceStep("probe", (spec,), "done"))
+        else:
+            steps.append(EvidenceStep("probe", (spec,), "todo" if here else "waiting", why))
+    by_task_seed: dict[tuple[str, int], list[RunSpec]] = defaultdict(list)
+    for spec in dmc:
+        by_task_seed[(spec.env, spec.seed)].append(spec)
+    order = {algo: i for i, algo in enumerate(ALGOS)}
+    for (env, seed), group in by_task_seed.items():
+        if len({spec.algo for spec in group}) < 2:
+            continue  # t-SNE is a comparison: it needs two algorithms
+        group = sorted(group, key=lambda spec: (order.get(spec.algo, len(order)), spec.algo))
+        if tsne_paths(results, env, seed)[1].is_file():
+            steps.append(EvidenceStep("tsne", tuple(group), "done"))
+            continue
+        missing = [spec.algo for spec in group if not available[spec]]
+        why = f"waits for {', '.join(missing)}" if missing else ""
+        steps.append(EvidenceStep("tsne", tuple(group), "waiting" if missing else "todo", why))
+    return steps
+
+
+def run_evidence(
+    specs: Sequence[RunSpec],
+    root: str | os.PathLike,
+    results: str | os.PathLike,
+    probe_kwargs: dict[str, Any] | None = None,
+    tsne_kwargs: dict[str, Any] | None = None,
+    log: Any = print,
+) -> list[EvidenceStep]:
+    """Do every step of :func:`plan_evidence` that can be done; return the plan as it was before.
+
+    :param specs: the grid's runs (others than DistractingDMC ones are ignored)
+    :param root: the grid's log root (where the models are)
+    :param results: the results tree (outputs are written there; what is there is skipped)
+    :param probe_kwargs: arguments of :func:`sb3_dsr.analysis.probe.run_probe` (default: its defaults)
+    :param tsne_kwargs: arguments of :func:`sb3_dsr.analysis.tsne.run_tsne` (default: its defaults)
+    :param log: where progress lines go
+    """
+    from sb3_dsr.analysis.probe import run_probe, write_outputs
+    from sb3_dsr.analysis.tsne import run_tsne, write_tsne_outputs
+
+    plan = plan_evidence(specs, root, results)
+    for step in plan:
+        if step.state != "todo":
+            continue
+        log(f"{step.name}: running")
+        if step.kind == "probe":
+            (spec,) = step.specs
+            result = run_probe(run_dir(root, spec), spec.env, **(probe_kwargs or {}))
+            written = write_outputs(result, results_dir(results, spec) / PROBE_STEM)
+        else:
+            first = step.specs[0]
+            panels, stats = run_tsne(
+                [run_dir(root, spec) for spec in step.specs],
+                first.env,
+                labels=[spec.algo for spec in step.specs],
+                **(tsne_kwargs or {}),
+            )
+            written = write_tsne_outputs(panels, stats, *tsne_paths(results, first.env, first.seed))
+        log(f"{step.name}: wrote {', '.join(str(path) for path in written)}")
+    return plan
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m sb3_dsr.experiments.evidence GRID ...`` (see the module documentation)."""
+    parser = argparse.ArgumentParser(
+        prog="python -m sb3_dsr.experiments.evidence", description=__doc__.split("\n\n")[0]
+    )
+    parser.add_argument("grid", help="which grid of sb3_dsr.experiments.grids")
+    parser.add_argument("--root", default=None, help="log root of the grid (default: logs/<grid>)")
+    parser.add_argument("--results", default=None, help="results tree of the grid (default: results/<grid>)")
+    parser.add_argument("--algos", nargs="+", default=None, help="only these algorithms")
+    parser.add_argument("--seeds", nargs="+", type=int, default=None, help="only these seeds")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    parser.add_argument("--dry-run", action="store_true", help="list the steps and their state, do nothing")
+    parser.add_argument("--episodes", type=int, default=None, help="probe: episodes per set (default: the probe's)")
+    parser.add_argument("--max-steps", type=int, default=None, help="probe and t-SNE: agent steps per episode")
+    parser.add_argument("--states", type=int, default=None, help="t-SNE: states (default: the t-SNE's)")
+    args = parser.parse_args(argv)
+    try:
+        specs = grid(args.grid)
+    except (KeyError, ValueError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    if args.algos:
+        specs = [s for s in specs if s.algo in args.algos]
+    if args.seeds is not None:
+        specs = [s for s in specs if s.seed in args.seeds]
+    root = args.root or os.path.join("logs", args.grid)
+    results = args.results or os.path.join("results", args.grid)
+    if args.dry_run:
+        for step in plan_evidence(specs, root, results):
+            print(f"{step.state:8} {step.name}" + (f": {step.why}" if step.why else ""))
+        return 0
+    import torch as th
+
+    th.set_num_threads(args.threads)
+    probe_kwargs = {k: v for k, v in (("episodes", args.episodes), ("max_steps", args.max_steps)) if v is not None}
+    tsne_kwargs = {k: v for k, v in (("n_states", args.states), ("max_steps", args.max_steps)) if v is not None}
+    plan = run_evidence(specs, root, results, probe_kwargs, tsne_kwargs)
+    waiting = [step for step in plan if step.state == "waiting"]
+    for step in waiting:
+        print(f"left for later: {step.name}: {step.why}")
+    done = sum(step.state != "waiting" for step in plan)
+    print(f"{done} of {len(plan)} evidence steps are in {results}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
