@@ -74,10 +74,12 @@ train: $(STAMP)
 
 # Experiment grids (sb3_dsr/experiments/grids.py) through the runner: runs whose results are in
 # results/<grid>/ are skipped, finished ones are copied there, killed ones resume from their last checkpoint;
-# RAY=auto (or $$RAY_ADDRESS) runs them on a Ray cluster. `make report` renders results/$(GRID).
+# RAY=auto (or $$RAY_ADDRESS) runs them on a Ray cluster; DEVICE=cuda puts new runs on the GPU (JOBS of them share
+# it), GPUS_PER_RUN=0.25 gives each Ray task a share of one. `make report` renders results/$(GRID).
 JOBS ?= 1
 RESULTS ?= results
-RUNNER = $(PYTHON) -m sb3_dsr.experiments.runner --jobs $(JOBS) --threads $(THREADS) $(if $(RAY),--ray $(RAY))
+RUNNER = $(PYTHON) -m sb3_dsr.experiments.runner --jobs $(JOBS) --threads $(THREADS) $(if $(RAY),--ray $(RAY)) \
+	$(if $(DEVICE),--device $(DEVICE)) $(if $(GPUS_PER_RUN),--gpus-per-run $(GPUS_PER_RUN))
 # Table 1: six DistractingDMC tasks x 3 seeds x {drq, drq_dsr, curl, pad}, 500K frames each.
 bench-dmc: $(STAMP)
 	$(RUNNER) dmc --root $(LOGDIR)/dmc --results $(RESULTS)/dmc

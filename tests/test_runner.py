@@ -19,9 +19,9 @@ from stable_baselines3.common.monitor import load_results
 from stable_baselines3.common.save_util import load_from_pkl
 
 from envs.toy import PixelPointMassEnv
-from sb3_dsr import DrQ
+from sb3_dsr import DrQ, DrQDSR
 from sb3_dsr.experiments import evidence, report, runner
-from sb3_dsr.experiments.grids import RunSpec
+from sb3_dsr.experiments.grids import RunSpec, grid
 from sb3_dsr.zoo.callbacks import CHECKPOINT_MANIFEST, ResumableCheckpointCallback, latest_checkpoint
 
 th.set_num_threads(1)
@@ -259,3 +259,26 @@ def test_evidence_dry_run_lists_waiting_steps_and_refuses_an_unknown_grid(tmp_pa
     assert not (tmp_path / "results").exists()  # a dry run writes nothing
     assert evidence.main(["nosuchgrid", *args]) == 2
     assert "Unknown grid 'nosuchgrid'" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_table1_grid_runs_at_its_own_settings_on_the_device_it_is_given(tmp_path):
+    """The paper-scale path (the dmc grid: 84x84, batch 256, the YAML's 500K frames) at a tiny budget: only the
+    number of steps and the start of learning are cut, so the run makes a few batch-256 updates."""
+    specs = grid("dmc")
+    assert len(specs) == 6 * 3 * 4 and {s.n_timesteps for s in specs} == {None}  # the YAML's budget
+    table1 = next(s for s in specs if (s.algo, s.env, s.seed) == ("drq_dsr", ENV_ID, 0))
+    tiny = RunSpec(table1.algo, table1.env, table1.seed, 24, 24, (*table1.args, "-params", "learning_starts:20"))
+    command, _ = runner.command_for(tmp_path, tiny, threads=1, device="cpu")
+    assert command[command.index("--device") + 1] == "cpu"
+    outcome = runner.run_grid([tiny], tmp_path / "logs", device="cpu", results=tmp_path / "results")[0]
+    assert outcome.error is None and outcome.num_timesteps == 24
+    directory = runner.run_dir(tmp_path / "logs", tiny)
+    command_line = (directory / ENV_ID / "command.txt").read_text()
+    assert "--device cpu" in command_line
+    config = (directory / ENV_ID / "config.yml").read_text()
+    assert "batch_size\n    - 256" in config or "batch_size: 256" in config
+    run = json.loads((directory / "sb3_dsr_run.json").read_text())
+    assert "size" not in (run.get("env_kwargs") or {})  # the registered 84x84 frames
+    model = DrQDSR.load(directory / f"{ENV_ID}.zip", device="cpu")
+    assert model.observation_space.shape == (9, 84, 84) and model.batch_size == 256 and model._n_updates > 0

@@ -3,6 +3,8 @@
     python -m sb3_dsr.experiments.runner mini                # the grids of sb3_dsr.experiments.grids
     python -m sb3_dsr.experiments.runner mini --jobs 2       # two runs side by side (one thread each)
     python -m sb3_dsr.experiments.runner dmc --ray auto      # on the Ray cluster of $RAY_ADDRESS / `ray start`
+    python -m sb3_dsr.experiments.runner dmc --jobs 4 --threads 3 --device cuda  # Table 1, 4 runs sharing a GPU
+    python -m sb3_dsr.experiments.runner dmc --ray auto --gpus-per-run 0.25 --threads 3  # on a Ray GPU cluster
     python -m sb3_dsr.experiments.runner dmc --dry-run       # what would run, and the state of each run
     python -m sb3_dsr.experiments.runner mini --collect-only # copy finished runs' results, run nothing
 
@@ -180,10 +182,14 @@ def collect_run(root: str | os.PathLike, spec: RunSpec, results: str | os.PathLi
     return target
 
 
-def command_for(root: str | os.PathLike, spec: RunSpec, threads: int = 1) -> tuple[list[str], str]:
+def command_for(
+    root: str | os.PathLike, spec: RunSpec, threads: int = 1, device: str | None = None
+) -> tuple[list[str], str]:
     """The command that brings ``spec`` forward now, and what it does (``"started"`` / ``"resumed from <n>"``).
 
-    For a new run, a directory left by an attempt that died before its first checkpoint is removed.
+    For a new run, a directory left by an attempt that died before its first checkpoint is removed. ``device``
+    (``"cuda"``, ``"cuda:1"``, ``"cpu"``; ``None``: rl-zoo3's ``auto``) goes into a new run's command, so a
+    resumed run keeps the device it was started with.
     """
     status, steps = run_status(root, spec)
     directory = run_dir(root, spec)
@@ -208,6 +214,8 @@ def command_for(root: str | os.PathLike, spec: RunSpec, threads: int = 1) -> tup
     ]  # fmt: skip
     if spec.n_timesteps is not None:
         command += ["-n", str(spec.n_timesteps)]
+    if device is not None:
+        command += ["--device", device]
     return command + list(spec.args), "started"
 
 
@@ -235,6 +243,7 @@ def execute_run(
     threads: int = 1,
     keep_replay_buffer: bool = False,
     results: str | os.PathLike | None = None,
+    device: str | None = None,
 ) -> RunResult:
     """Bring one run to its end: skip, resume or start it, then collect its results; raise :class:`RunFailed`
     if it does not finish.
@@ -249,6 +258,7 @@ def execute_run(
     :param threads: torch/OpenMP threads of the run's process
     :param keep_replay_buffer: keep the finished run's buffer checkpoint
     :param results: the grid's results tree (``None``: do not collect, skip only what the logs say is done)
+    :param device: torch device of a new run (``None``: rl-zoo3's ``auto``, a GPU if there is one)
     """
     import fcntl
 
@@ -259,11 +269,16 @@ def execute_run(
             fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             raise RunFailed(f"{spec.name} is being run by another process (it holds {lock.name}).") from None
-        return _execute_locked(root, spec, threads, keep_replay_buffer, results)
+        return _execute_locked(root, spec, threads, keep_replay_buffer, results, device)
 
 
 def _execute_locked(
-    root: str | os.PathLike, spec: RunSpec, threads: int, keep_replay_buffer: bool, results: str | os.PathLike | None
+    root: str | os.PathLike,
+    spec: RunSpec,
+    threads: int,
+    keep_replay_buffer: bool,
+    results: str | os.PathLike | None,
+    device: str | None = None,
 ) -> RunResult:
     start = time.perf_counter()
     status, steps = run_status(root, spec, results)
@@ -272,7 +287,7 @@ def _execute_locked(
     if status == "done":
         collect_run(root, spec, results)
         return RunResult(spec, "collected", steps, time.perf_counter() - start)
-    command, action = command_for(root, spec, threads)
+    command, action = command_for(root, spec, threads, device)
     directory = run_dir(root, spec)
     log_path = directory.parent / f"{directory.name}.log"
     with open(log_path, "a") as log:
@@ -303,11 +318,16 @@ def _execute_locked(
 
 
 def _safe_execute(
-    root: str, spec: RunSpec, threads: int, keep_replay_buffer: bool = False, results: str | None = None
+    root: str,
+    spec: RunSpec,
+    threads: int,
+    keep_replay_buffer: bool = False,
+    results: str | None = None,
+    device: str | None = None,
 ) -> RunResult:
     start = time.perf_counter()
     try:
-        return execute_run(root, spec, threads, keep_replay_buffer, results)
+        return execute_run(root, spec, threads, keep_replay_buffer, results, device)
     except RunFailed as error:
         return RunResult(spec, "failed", None, time.perf_counter() - start, str(error))
 
@@ -326,6 +346,8 @@ def run_grid(
     ray_address: str | None = None,
     keep_replay_buffers: bool = False,
     results: str | os.PathLike | None = None,
+    device: str | None = None,
+    gpus_per_run: float = 0.0,
 ) -> list[RunResult]:
     """Run every spec (skipping finished ones, resuming interrupted ones); failures are returned, not raised.
 
@@ -337,6 +359,10 @@ def run_grid(
         CPUs; anything else (``"auto"``, ``"ray://host:10001"``) is passed to ``ray.init(address=...)``
     :param keep_replay_buffers: keep each finished run's checkpointed replay buffer (deleted by default)
     :param results: the results tree: runs found there are skipped, finished runs are copied there
+    :param device: torch device of new runs (``None``: rl-zoo3's ``auto``: a GPU where there is one; locally,
+        ``jobs`` runs then share it)
+    :param gpus_per_run: on Ray, the GPUs each run's task asks for (e.g. 0.25: four runs per GPU); Ray gives a
+        task without GPUs none (it hides them), so set this on a GPU cluster
     """
     specs = list(specs)
     root = str(Path(root).resolve())
@@ -344,10 +370,12 @@ def run_grid(
     _check_unique(specs, root)
     if ray_address is None:
         if jobs <= 1:
-            return [_safe_execute(root, spec, threads, keep_replay_buffers, results) for spec in specs]
+            return [_safe_execute(root, spec, threads, keep_replay_buffers, results, device) for spec in specs]
         with ThreadPoolExecutor(max_workers=jobs) as pool:  # each thread only waits on its run's process
-            return list(pool.map(lambda spec: _safe_execute(root, spec, threads, keep_replay_buffers, results), specs))
-    return _run_on_ray(specs, root, jobs, threads, ray_address, keep_replay_buffers, results)
+            return list(
+                pool.map(lambda spec: _safe_execute(root, spec, threads, keep_replay_buffers, results, device), specs)
+            )
+    return _run_on_ray(specs, root, jobs, threads, ray_address, keep_replay_buffers, results, device, gpus_per_run)
 
 
 def _run_on_ray(
@@ -358,6 +386,8 @@ def _run_on_ray(
     address: str,
     keep_replay_buffers: bool,
     results: str | None,
+    device: str | None = None,
+    gpus_per_run: float = 0.0,
 ) -> list[RunResult]:
     try:
         import ray
@@ -373,8 +403,8 @@ def _run_on_ray(
         # The workers get this module's functions by value, so a checkout's runner is the one that runs.
         ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
         ray.cloudpickle.register_pickle_by_value(sys.modules[RunSpec.__module__])
-        task = ray.remote(num_cpus=threads, max_retries=2)(_safe_execute)
-        return ray.get([task.remote(root, spec, threads, keep_replay_buffers, results) for spec in specs])
+        task = ray.remote(num_cpus=threads, num_gpus=gpus_per_run, max_retries=2)(_safe_execute)
+        return ray.get([task.remote(root, spec, threads, keep_replay_buffers, results, device) for spec in specs])
     finally:
         if started_here:
             ray.shutdown()
@@ -404,7 +434,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--n-timesteps", type=int, default=None, help="override every run's agent steps")
     parser.add_argument("--dry-run", action="store_true", help="print the runs and their state, run nothing")
     parser.add_argument("--keep-replay-buffers", action="store_true", help="keep finished runs' buffer checkpoints")
+    parser.add_argument("--device", default=None, help="torch device of new runs, e.g. cuda (default: rl-zoo3's auto)")
+    parser.add_argument("--gpus-per-run", type=float, default=0.0, help="on Ray: GPUs per run, e.g. 0.25")
     args = parser.parse_args(argv)
+    if args.gpus_per_run < 0:
+        parser.error(f"--gpus-per-run {args.gpus_per_run}: give a share of a GPU (0.25) or a count (1), not < 0")
 
     specs = grid(args.grid)
     if args.algos:
@@ -432,7 +466,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"{len(specs)} runs of grid {args.grid!r} under {root}, results in {results or '(none)'} ({where})")
     outcomes = run_grid(
         specs, root, jobs=args.jobs, threads=args.threads, ray_address=address,
-        keep_replay_buffers=args.keep_replay_buffers, results=results,
+        keep_replay_buffers=args.keep_replay_buffers, results=results, device=args.device,
+        gpus_per_run=args.gpus_per_run,
     )  # fmt: skip
     rows = [
         [r.spec.name, r.action, "" if r.num_timesteps is None else str(r.num_timesteps), f"{r.seconds / 60:.1f}"]
