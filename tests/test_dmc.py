@@ -328,6 +328,7 @@ def test_static_background_keeps_one_frame_and_dynamic_moves():
         assert env.unwrapped.camera_distraction is None and env.unwrapped.colour_distraction is None
 
 
+@pytest.mark.slow  # builds an env per protocol and difficulty
 def test_protocols_and_difficulty_resolution():
     with closing(make("DistractingDMC-cheetah-run-v0")) as env:
         u = env.unwrapped

@@ -842,7 +842,9 @@ def test_save_load_lr_schedule_portable(tmp_path, algo):
 
 
 @sb3_adapted
-@pytest.mark.parametrize("ent_coef", ["auto", 0.01, "auto_0.01"])
+@pytest.mark.parametrize(
+    "ent_coef", ["auto", pytest.param(0.01, marks=pytest.mark.slow), pytest.param("auto_0.01", marks=pytest.mark.slow)]
+)
 def test_sac(algo, ent_coef):
     """SB3's test_sac: each entropy-coefficient mode trains, with (zero) action noise."""
     model = make_model(
@@ -859,7 +861,7 @@ def test_sac(algo, ent_coef):
 
 
 @sb3_adapted
-@pytest.mark.parametrize("n_critics", [1, 3])
+@pytest.mark.parametrize("n_critics", [pytest.param(1, marks=pytest.mark.slow), 3])
 def test_n_critics(algo, n_critics):
     """SB3's test_n_critics."""
     model = make_model(
