@@ -101,7 +101,7 @@ GRID ?= mini
 collect: $(STAMP)
 	$(RUNNER) $(GRID) --root $(LOGDIR)/$(GRID) --results $(RESULTS)/$(GRID) --collect-only
 # State probe, background-invariance score and t-SNE of every finished DistractingDMC run of GRID whose model is
-# here, into results/GRID (what is there is skipped; `make bench-mini` ends with it).
+# here, into results/GRID (what is there is skipped). The runner does it after each run; this catches up.
 evidence: $(STAMP)
 	$(PYTHON) -m sb3_dsr.experiments.evidence $(GRID) --root $(LOGDIR)/$(GRID) --results $(RESULTS)/$(GRID) \
 		--threads $(THREADS)

@@ -219,9 +219,11 @@ def test_evidence_step_probes_each_finished_run_once_and_sets_the_algorithms_sid
     plan = {step.name: step.state for step in evidence.plan_evidence(specs, root, results)}
     assert plan == {f"probe {SPEC.name}": "todo", f"probe {DRQ_SPEC.name}": "waiting", tsne_name: "waiting"}
 
-    assert runner.execute_run(root, DRQ_SPEC, 1, results=results).error is None
-    lines: list[str] = []
-    evidence.run_evidence(specs, root, results, TINY_PROBE, TINY_TSNE, log=lines.append)
+    # The runner's evidence step: each run's probe right after it, the t-SNE once both are in.
+    outcomes = runner.run_grid(specs, root, results=results, evidence={"probe": TINY_PROBE, "tsne": TINY_TSNE})
+    assert [(o.action, o.error) for o in outcomes] == [("collected", None), ("started", None)]
+    assert outcomes[0].evidence == f"evidence: probe {SPEC.name}"
+    assert outcomes[1].evidence == f"evidence: probe {DRQ_SPEC.name}; {tsne_name}"
     for spec in specs:
         result = json.loads(evidence.probe_path(results, spec).read_text())
         assert (result["model"]["algo"], result["model"]["num_timesteps"], result["env"]) == (spec.algo, N, ENV_ID)
@@ -235,8 +237,9 @@ def test_evidence_step_probes_each_finished_run_once_and_sets_the_algorithms_sid
 
     # Run again: everything is in the results tree, nothing is redone.
     before = {path: path.stat().st_mtime_ns for path in results.rglob("*") if path.is_file()}
+    lines: list[str] = []
     again = evidence.run_evidence(specs, root, results, TINY_PROBE, TINY_TSNE, log=lines.append)
-    assert {step.state for step in again} == {"done"}
+    assert {step.state for step in again} == {"done"} and lines == []
     assert {path: path.stat().st_mtime_ns for path in results.rglob("*") if path.is_file()} == before
 
     # The report shows each run's probe numbers as written, and the t-SNE figure.
@@ -282,3 +285,14 @@ def test_table1_grid_runs_at_its_own_settings_on_the_device_it_is_given(tmp_path
     assert "size" not in (run.get("env_kwargs") or {})  # the registered 84x84 frames
     model = DrQDSR.load(directory / f"{ENV_ID}.zip", device="cpu")
     assert model.observation_space.shape == (9, 84, 84) and model.batch_size == 256 and model._n_updates > 0
+
+
+def test_a_failed_evidence_step_is_reported_with_the_run_not_raised(tmp_path):
+    """The run is finished and collected; a probe that cannot run (here: the model file is gone) says why."""
+    root, results = tmp_path / "logs", tmp_path / "results"
+    directory = runner.run_dir(root, SPEC)
+    directory.mkdir(parents=True)
+    (directory / runner.DONE_FILE).write_text(json.dumps({"status": "done", "spec": SPEC.to_dict()}))
+    text = evidence.evidence_after_run([SPEC], SPEC, root, results)
+    assert text.startswith("evidence step failed (ProbeInputError") and "make evidence" in text
+    assert not evidence.probe_path(results, SPEC).exists()

@@ -5,8 +5,9 @@
     make evidence GRID=mini
 
 The probe needs the run's final model, and models stay in the log root (they are not committed), so this runs
-on the machine that trained the runs, after them (``make bench-mini`` does it once the grid is through). Its
-outputs go into the results tree beside each run's evaluations and are committed with them:
+on the machine that trained the runs: the runner calls :func:`evidence_after_run` right after each finished
+run, and this command catches up on what is missing (``make bench-mini`` ends with it). Its outputs go into the
+results tree beside each run's evaluations and are committed with them:
 
 * ``RESULTS/<algo>/<env>/seed_<seed>/probe.json`` and ``probe.md``: :func:`sb3_dsr.analysis.probe.run_probe`
   with its default arguments (the protocol's "no selection": every run, its final model);
@@ -21,10 +22,12 @@ turns the probe and t-SNE files into tables (:mod:`sb3_dsr.experiments.report`).
 from __future__ import annotations
 
 import argparse
+import contextlib
+import fcntl
 import os
 import sys
 from collections import defaultdict
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,7 +35,16 @@ from typing import Any
 from sb3_dsr.experiments.grids import ALGOS, RunSpec, grid
 from sb3_dsr.experiments.runner import results_dir, run_dir, run_status
 
-__all__ = ["PROBE_STEM", "TSNE_DIR", "EvidenceStep", "plan_evidence", "probe_path", "run_evidence", "tsne_paths"]
+__all__ = [
+    "PROBE_STEM",
+    "TSNE_DIR",
+    "EvidenceStep",
+    "evidence_after_run",
+    "plan_evidence",
+    "probe_path",
+    "run_evidence",
+    "tsne_paths",
+]
 
 #: The probe's outputs in a run's results folder: ``probe.json`` and ``probe.md``.
 PROBE_STEM = "probe"
@@ -109,6 +121,22 @@ def plan_evidence(specs: Sequence[RunSpec], root: str | os.PathLike, results: st
     return steps
 
 
+@contextlib.contextmanager
+def _step_lock(root: str | os.PathLike, step: EvidenceStep) -> Iterator[None]:
+    """Hold a lock for ``step`` (in the log root, not the results tree), so that two runners finishing the runs
+    of one t-SNE at once do not both compute it."""
+    directory = Path(root) / ".evidence_locks"
+    directory.mkdir(parents=True, exist_ok=True)
+    with open(directory / (step.name.replace("/", "_").replace(" ", "_") + ".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        yield
+
+
+def _output(results: str | os.PathLike, step: EvidenceStep) -> Path:
+    first = step.specs[0]
+    return probe_path(results, first) if step.kind == "probe" else tsne_paths(results, first.env, first.seed)[1]
+
+
 def run_evidence(
     specs: Sequence[RunSpec],
     root: str | os.PathLike,
@@ -133,22 +161,51 @@ def run_evidence(
     for step in plan:
         if step.state != "todo":
             continue
-        log(f"{step.name}: running")
-        if step.kind == "probe":
-            (spec,) = step.specs
-            result = run_probe(run_dir(root, spec), spec.env, **(probe_kwargs or {}))
-            written = write_outputs(result, results_dir(results, spec) / PROBE_STEM)
-        else:
-            first = step.specs[0]
-            panels, stats = run_tsne(
-                [run_dir(root, spec) for spec in step.specs],
-                first.env,
-                labels=[spec.algo for spec in step.specs],
-                **(tsne_kwargs or {}),
-            )
-            written = write_tsne_outputs(panels, stats, *tsne_paths(results, first.env, first.seed))
-        log(f"{step.name}: wrote {', '.join(str(path) for path in written)}")
+        with _step_lock(root, step):
+            if _output(results, step).is_file():  # another runner did it meanwhile
+                continue
+            log(f"{step.name}: running")
+            if step.kind == "probe":
+                (spec,) = step.specs
+                result = run_probe(run_dir(root, spec), spec.env, **(probe_kwargs or {}))
+                written = write_outputs(result, results_dir(results, spec) / PROBE_STEM)
+            else:
+                first = step.specs[0]
+                panels, stats = run_tsne(
+                    [run_dir(root, spec) for spec in step.specs],
+                    first.env,
+                    labels=[spec.algo for spec in step.specs],
+                    **(tsne_kwargs or {}),
+                )
+                written = write_tsne_outputs(panels, stats, *tsne_paths(results, first.env, first.seed))
+            log(f"{step.name}: wrote {', '.join(str(path) for path in written)}")
     return plan
+
+
+def evidence_after_run(
+    specs: Sequence[RunSpec],
+    spec: RunSpec,
+    root: str | os.PathLike,
+    results: str | os.PathLike,
+    kwargs: dict[str, dict[str, Any]] | None = None,
+) -> str:
+    """The evidence steps that the end of ``spec`` makes possible: its probe, and the t-SNE of its task and seed
+    once every run of it in ``specs`` is finished. Runs right after the run, while its model is surely on this
+    machine. A failure is returned as text, not raised: the run itself is finished and collected, and
+    ``make evidence`` redoes the step as long as the model is here.
+
+    :param kwargs: ``{"probe": {...}, "tsne": {...}}``, arguments of the two tools (default: theirs)
+    :return: one line saying what was done
+    """
+    kwargs = kwargs or {}
+    group = [s for s in specs if s.env == spec.env and s.seed == spec.seed]
+    lines: list[str] = []
+    try:
+        plan = run_evidence(group, root, results, kwargs.get("probe"), kwargs.get("tsne"), log=lines.append)
+    except Exception as error:  # noqa: BLE001 - reported with the run; the run's own result stands
+        return f"evidence step failed ({type(error).__name__}: {error}); `make evidence` redoes it"
+    done = [step.name for step in plan if step.state == "todo" and _output(results, step).is_file()]
+    return "evidence: " + ("; ".join(done) if done else "nothing new")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

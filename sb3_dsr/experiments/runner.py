@@ -92,6 +92,7 @@ class RunResult:
     :param num_timesteps: the timesteps of its final model
     :param seconds: wall time spent on it now
     :param error: why it failed
+    :param evidence: what the evidence step after the run did (``None``: it was not asked for)
     """
 
     spec: RunSpec
@@ -99,6 +100,7 @@ class RunResult:
     num_timesteps: int | None
     seconds: float
     error: str | None = None
+    evidence: str | None = None
 
 
 def run_dir(root: str | os.PathLike, spec: RunSpec) -> Path:
@@ -324,12 +326,19 @@ def _safe_execute(
     keep_replay_buffer: bool = False,
     results: str | None = None,
     device: str | None = None,
+    evidence: tuple[tuple[RunSpec, ...], dict[str, Any]] | None = None,
 ) -> RunResult:
     start = time.perf_counter()
     try:
-        return execute_run(root, spec, threads, keep_replay_buffer, results, device)
+        outcome = execute_run(root, spec, threads, keep_replay_buffer, results, device)
     except RunFailed as error:
         return RunResult(spec, "failed", None, time.perf_counter() - start, str(error))
+    if evidence is not None and results is not None:
+        from sb3_dsr.experiments.evidence import evidence_after_run
+
+        grid_specs, kwargs = evidence
+        outcome.evidence = evidence_after_run(grid_specs, spec, root, results, kwargs)
+    return outcome
 
 
 def _check_unique(specs: Sequence[RunSpec], root: str | os.PathLike) -> None:
@@ -348,6 +357,7 @@ def run_grid(
     results: str | os.PathLike | None = None,
     device: str | None = None,
     gpus_per_run: float = 0.0,
+    evidence: dict[str, dict[str, Any]] | None = None,
 ) -> list[RunResult]:
     """Run every spec (skipping finished ones, resuming interrupted ones); failures are returned, not raised.
 
@@ -363,19 +373,28 @@ def run_grid(
         ``jobs`` runs then share it)
     :param gpus_per_run: on Ray, the GPUs each run's task asks for (e.g. 0.25: four runs per GPU); Ray gives a
         task without GPUs none (it hides them), so set this on a GPU cluster
+    :param evidence: after each finished DistractingDMC run, its state probe and (once the runs of its task and
+        seed are all in) their t-SNE, into the results tree (:mod:`sb3_dsr.experiments.evidence`):
+        ``{"probe": {...}, "tsne": {...}}`` are the tools' arguments (``{}``: their defaults); ``None``: no
+        evidence step
     """
     specs = list(specs)
     root = str(Path(root).resolve())
     results = None if results is None else str(Path(results).resolve())
     _check_unique(specs, root)
+    after = None if evidence is None else (tuple(specs), evidence)
     if ray_address is None:
+
+        def one(spec: RunSpec) -> RunResult:
+            return _safe_execute(root, spec, threads, keep_replay_buffers, results, device, after)
+
         if jobs <= 1:
-            return [_safe_execute(root, spec, threads, keep_replay_buffers, results, device) for spec in specs]
+            return [one(spec) for spec in specs]
         with ThreadPoolExecutor(max_workers=jobs) as pool:  # each thread only waits on its run's process
-            return list(
-                pool.map(lambda spec: _safe_execute(root, spec, threads, keep_replay_buffers, results, device), specs)
-            )
-    return _run_on_ray(specs, root, jobs, threads, ray_address, keep_replay_buffers, results, device, gpus_per_run)
+            return list(pool.map(one, specs))
+    return _run_on_ray(
+        specs, root, jobs, threads, ray_address, keep_replay_buffers, results, device, gpus_per_run, after
+    )
 
 
 def _run_on_ray(
@@ -388,6 +407,7 @@ def _run_on_ray(
     results: str | None,
     device: str | None = None,
     gpus_per_run: float = 0.0,
+    evidence: tuple[tuple[RunSpec, ...], dict[str, Any]] | None = None,
 ) -> list[RunResult]:
     try:
         import ray
@@ -404,7 +424,9 @@ def _run_on_ray(
         ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
         ray.cloudpickle.register_pickle_by_value(sys.modules[RunSpec.__module__])
         task = ray.remote(num_cpus=threads, num_gpus=gpus_per_run, max_retries=2)(_safe_execute)
-        return ray.get([task.remote(root, spec, threads, keep_replay_buffers, results, device) for spec in specs])
+        return ray.get(
+            [task.remote(root, spec, threads, keep_replay_buffers, results, device, evidence) for spec in specs]
+        )
     finally:
         if started_here:
             ray.shutdown()
@@ -436,6 +458,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--keep-replay-buffers", action="store_true", help="keep finished runs' buffer checkpoints")
     parser.add_argument("--device", default=None, help="torch device of new runs, e.g. cuda (default: rl-zoo3's auto)")
     parser.add_argument("--gpus-per-run", type=float, default=0.0, help="on Ray: GPUs per run, e.g. 0.25")
+    parser.add_argument("--no-evidence", action="store_true",
+                        help="no state probe / t-SNE after each finished DistractingDMC run (make evidence does it later)")  # fmt: skip
     args = parser.parse_args(argv)
     if args.gpus_per_run < 0:
         parser.error(f"--gpus-per-run {args.gpus_per_run}: give a share of a GPU (0.25) or a count (1), not < 0")
@@ -467,13 +491,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     outcomes = run_grid(
         specs, root, jobs=args.jobs, threads=args.threads, ray_address=address,
         keep_replay_buffers=args.keep_replay_buffers, results=results, device=args.device,
-        gpus_per_run=args.gpus_per_run,
+        gpus_per_run=args.gpus_per_run, evidence=None if args.no_evidence else {},
     )  # fmt: skip
     rows = [
         [r.spec.name, r.action, "" if r.num_timesteps is None else str(r.num_timesteps), f"{r.seconds / 60:.1f}"]
         for r in outcomes
     ]
     print(_table(rows, ["run", "action", "timesteps", "minutes"]))
+    for outcome in outcomes:
+        if outcome.evidence:
+            print(f"{outcome.spec.name}: {outcome.evidence}")
     failed = [r for r in outcomes if r.error]
     for outcome in failed:
         print(f"\n{outcome.spec.name} FAILED:\n{outcome.error}", file=sys.stderr)
