@@ -92,7 +92,7 @@ bench-driving: $(STAMP)
 bench-mini: JOBS = 2
 bench-mini: $(STAMP)
 	$(RUNNER) mini --root $(LOGDIR)/mini --results $(RESULTS)/mini
-	$(PYTHON) -m sb3_dsr.experiments.evidence mini --root $(LOGDIR)/mini --results $(RESULTS)/mini
+	$(MAKE) evidence GRID=mini
 # The pipeline end to end in about half an hour: reacher-easy x 2 seeds x {drq, drq_dsr}, 12K frames.
 bench-smoke: $(STAMP)
 	$(RUNNER) smoke --root $(LOGDIR)/smoke --results $(RESULTS)/smoke

@@ -226,7 +226,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         specs = grid(args.grid)
-    except (KeyError, ValueError) as error:
+    except ValueError as error:  # an unknown grid
         print(f"error: {error}", file=sys.stderr)
         return 2
     if args.algos:

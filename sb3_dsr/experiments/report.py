@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_dsr.common.atomic import atomic_path, write_text_atomic
+from sb3_dsr.common.atomic import atomic_path, copy_atomic, write_text_atomic
 
 __all__ = [
     "Run",
@@ -340,7 +340,7 @@ PROBE_COLUMNS = (
 
 
 def _probe_files(roots: Iterable[str | Path]) -> list[dict[str, Any]]:
-    """The probe results below ``roots`` (written by :mod:`sb3_dsr.experiments.evidence`), with algo and seed."""
+    """The probe results below ``roots`` (written by :mod:`sb3_dsr.experiments.evidence`), with their algorithm."""
     found = []
     for root in roots:
         for path in sorted(Path(root).rglob("probe.json")):
@@ -352,7 +352,6 @@ def _probe_files(roots: Iterable[str | Path]) -> list[dict[str, Any]]:
                 {
                     "env": result["env"],
                     "algo": run.get("algo") or model.get("algo") or "?",
-                    "seed": run.get("seed", model.get("seed")),
                     "result": result,
                 }
             )
@@ -395,8 +394,6 @@ def probe_table(roots: Iterable[str | Path]) -> str | None:
 def tsne_table(roots: Iterable[str | Path], out_dir: Path) -> tuple[str, list[Path]] | None:
     """Markdown: the t-SNE figures below ``roots`` (copied into ``out_dir``) with each panel's pair distance
     ratio; ``None`` if there are none."""
-    import shutil
-
     rows, pictures = [], []
     for root in roots:
         for path in sorted(Path(root).rglob("tsne/*.json")):
@@ -404,7 +401,7 @@ def tsne_table(roots: Iterable[str | Path], out_dir: Path) -> tuple[str, list[Pa
             png = path.with_suffix(".png")
             if png.is_file():
                 target = out_dir / f"tsne_{png.stem}.png"
-                shutil.copyfile(png, target)
+                copy_atomic(png, target)
                 pictures.append(target)
             for label, panel in stats["panels"].items():
                 rows.append(
