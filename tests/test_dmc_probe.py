@@ -38,8 +38,15 @@ from sb3_dsr.analysis.probe import METRICS, probe_encoder, run_probe
 from sb3_dsr.analysis.probe import main as probe_main
 from sb3_dsr.analysis.rollouts import Background, collect, concatenate, rerender
 from sb3_dsr.analysis.runs import ProbeInputError, fresh_model, load_model, make_dmc_env, resolve_model
+from sb3_dsr.analysis.tsne import (
+    load_latents,
+    pair_distance_ratio,
+    paired_observations,
+    run_latents,
+    save_latents,
+    tsne_from_latents,
+)
 from sb3_dsr.analysis.tsne import main as tsne_main
-from sb3_dsr.analysis.tsne import pair_distance_ratio, paired_observations
 
 th.set_num_threads(1)
 ENV_ID = "DistractingDMC-reacher-easy-v0"
@@ -403,6 +410,47 @@ def test_tsne_cli_on_a_trained_run(zoo_run, tmp_path, capsys):
     # The same model twice: the same latents, so the same pair statistic.
     assert stats["panels"]["final"]["pair_distance_ratio"] == stats["panels"]["zip"]["pair_distance_ratio"]
     assert "pair distance ratio" in capsys.readouterr().out
+
+
+def test_saved_latents_make_the_figure_without_the_models(envs_by_split, tmp_path):
+    """Each run's latents are saved alone (as a grid's runs finish on different machines); the figure is drawn
+    from the files, one panel per run in the given order, with the pair statistic of the saved latents."""
+    pytest.importorskip("sklearn")
+    from sb3_dsr import DrQ, DrQDSR
+
+    tiny = dict(buffer_size=100, learning_starts=10, batch_size=8, policy_kwargs=dict(net_arch=[8], features_dim=8))
+    entries = []
+    for cls, label in ((DrQ, "drq"), (DrQDSR, "drq_dsr")):
+        cls("CnnPolicy", envs_by_split["train"], seed=3, device="cpu", **tiny).save(tmp_path / f"{label}.zip")
+        kwargs = dict(n_states=16, episodes=1, max_steps=10, env_kwargs=TINY_ENV, colour="reward", device="cpu")
+        entry = run_latents(tmp_path / f"{label}.zip", ENV_ID, label=label, **kwargs)
+        assert entry["z_train"].shape == entry["z_test"].shape == (16, 8) and entry["colours"].shape == (32,)
+        assert entry["class"] == cls.__name__ and sum(entry["sources"].values()) == 16
+        loaded = load_latents(save_latents(entry, tmp_path / f"{label}_latents.npz"))
+        assert {k: v for k, v in loaded.items() if not isinstance(v, np.ndarray)} == {
+            k: v for k, v in entry.items() if not isinstance(v, np.ndarray)
+        }
+        for key in ("z_train", "z_test", "colours", "state_sources", "episode_seeds", "state_steps"):
+            np.testing.assert_array_equal(loaded[key], entry[key])
+        entries.append(loaded)
+
+    def random_states(entry):
+        is_random = entry["state_sources"] == "random"
+        return set(zip(entry["episode_seeds"][is_random], entry["state_steps"][is_random], strict=True))
+
+    # The random-action states are the same for every run of the task and seed; the policy ones are each run's.
+    assert random_states(entries[0]) == random_states(entries[1]) and len(random_states(entries[0])) > 0
+    assert set(entries[0]["state_sources"]) == {"policy", "random"}
+    panels, stats = tsne_from_latents(entries[::-1], seed=0)
+    assert [p["label"] for p in panels] == ["drq_dsr", "drq"] and stats["states"] == 16
+    for entry in entries:
+        ratio = pair_distance_ratio(entry["z_train"], entry["z_test"], 0)
+        assert stats["panels"][entry["label"]]["pair_distance_ratio"] == pytest.approx(ratio)
+        assert panels[[p["label"] for p in panels].index(entry["label"])]["points"].shape == (32, 2)
+    with pytest.raises(ProbeInputError, match="of one task"):
+        tsne_from_latents([entries[0], {**entries[1], "env": "DistractingDMC-walker-stand-v0"}])
+    with pytest.raises(ProbeInputError, match="coloured differently"):
+        tsne_from_latents([entries[0], {**entries[1], "colour": "value"}])
 
 
 @pytest.mark.parametrize("algo", ["drq", "drq_dsr"])

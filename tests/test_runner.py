@@ -20,6 +20,7 @@ from stable_baselines3.common.save_util import load_from_pkl
 
 from envs.toy import PixelPointMassEnv
 from sb3_dsr import DrQ, DrQDSR
+from sb3_dsr.analysis.tsne import load_latents, pair_distance_ratio
 from sb3_dsr.experiments import evidence, report, runner
 from sb3_dsr.experiments.grids import RunSpec, grid
 from sb3_dsr.zoo.callbacks import CHECKPOINT_MANIFEST, ResumableCheckpointCallback, latest_checkpoint
@@ -217,13 +218,19 @@ def test_evidence_step_probes_each_finished_run_once_and_sets_the_algorithms_sid
     specs = [SPEC, DRQ_SPEC]
     tsne_name = f"tsne {ENV_ID} seed 5 (drq, drq_dsr)"
     plan = {step.name: step.state for step in evidence.plan_evidence(specs, root, results)}
-    assert plan == {f"probe {SPEC.name}": "todo", f"probe {DRQ_SPEC.name}": "waiting", tsne_name: "waiting"}
+    assert plan == {
+        f"probe {SPEC.name}": "todo",
+        f"latents {SPEC.name}": "todo",
+        f"probe {DRQ_SPEC.name}": "waiting",
+        f"latents {DRQ_SPEC.name}": "waiting",
+        tsne_name: "waiting",
+    }
 
-    # The runner's evidence step: each run's probe right after it, the t-SNE once both are in.
+    # The runner's evidence step: each run's probe and latents right after it, the t-SNE once both are in.
     outcomes = runner.run_grid(specs, root, results=results, evidence={"probe": TINY_PROBE, "tsne": TINY_TSNE})
     assert [(o.action, o.error) for o in outcomes] == [("collected", None), ("started", None)]
-    assert outcomes[0].evidence == f"evidence: probe {SPEC.name}"
-    assert outcomes[1].evidence == f"evidence: probe {DRQ_SPEC.name}; {tsne_name}"
+    assert outcomes[0].evidence == f"evidence: probe {SPEC.name}; latents {SPEC.name}"
+    assert outcomes[1].evidence == f"evidence: probe {DRQ_SPEC.name}; latents {DRQ_SPEC.name}; {tsne_name}"
     for spec in specs:
         result = json.loads(evidence.probe_path(results, spec).read_text())
         assert (result["model"]["algo"], result["model"]["num_timesteps"], result["env"]) == (spec.algo, N, ENV_ID)
@@ -233,7 +240,15 @@ def test_evidence_step_probes_each_finished_run_once_and_sets_the_algorithms_sid
     png, stats_path = evidence.tsne_paths(results, ENV_ID, 5)
     stats = json.loads(stats_path.read_text())
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert list(stats["panels"]) == ["drq", "drq_dsr"] and stats["states"] == 30
+    assert list(stats["panels"]) == ["drq", "drq_dsr"] and stats["states"] == 30 and stats["run_seed"] == 5
+    for spec in specs:  # each run's own policy's states beside the random-action ones, saved with the model's class
+        latents = load_latents(evidence.latents_path(results, spec))
+        assert latents["z_train"].shape == latents["z_test"].shape and len(latents["z_train"]) == 30
+        assert set(latents["sources"]) == {"policy", "random"} and latents["label"] == spec.algo
+        assert latents["class"] == {"drq": "DrQ", "drq_dsr": "DrQDSR"}[spec.algo]
+        panel = stats["panels"][spec.algo]
+        ratio = pair_distance_ratio(latents["z_train"], latents["z_test"], stats["seed"])
+        assert panel["pair_distance_ratio"] == pytest.approx(ratio)
 
     # Run again: everything is in the results tree, nothing is redone.
     before = {path: path.stat().st_mtime_ns for path in results.rglob("*") if path.is_file()}
@@ -241,6 +256,19 @@ def test_evidence_step_probes_each_finished_run_once_and_sets_the_algorithms_sid
     again = evidence.run_evidence(specs, root, results, TINY_PROBE, TINY_TSNE, log=lines.append)
     assert {step.state for step in again} == {"done"} and lines == []
     assert {path: path.stat().st_mtime_ns for path in results.rglob("*") if path.is_file()} == before
+
+    # The figure needs only the latents: on another machine (no models, no log root) it is drawn again.
+    png.unlink()
+    stats_path.unlink()
+    elsewhere = tmp_path / "another_machine_logs"
+    plan = {step.name: step.state for step in evidence.plan_evidence(specs, elsewhere, results)}
+    assert plan[tsne_name] == "todo" and {plan[name] for name in plan if name != tsne_name} == {"done"}
+    evidence.run_evidence(specs, elsewhere, results, TINY_PROBE, TINY_TSNE, log=lines.append)
+    redrawn = json.loads(stats_path.read_text())
+    assert png.is_file() and redrawn["runs"] == stats["runs"]
+    assert {k: v["pair_distance_ratio"] for k, v in redrawn["panels"].items()} == {
+        k: v["pair_distance_ratio"] for k, v in stats["panels"].items()
+    }
 
     # The report shows each run's probe numbers as written, and the t-SNE figure.
     text = report.write_report([results], tmp_path / "report", reps=200).read_text()
@@ -251,14 +279,17 @@ def test_evidence_step_probes_each_finished_run_once_and_sets_the_algorithms_sid
     assert f"| {qpos:.3f} |" in row and f"| {share:.3f} |" in row
     assert any(line.startswith(f"| {ENV_ID} | drq | random init | 1 |") for line in text.splitlines())
     assert (tmp_path / "report" / f"tsne_{png.stem}.png").is_file() and f"tsne_{png.stem}.png" in text
+    assert any(line.startswith(f"| {ENV_ID} | 5 | drq_dsr | ") for line in text.splitlines())  # the run seed
 
 
 def test_evidence_dry_run_lists_waiting_steps_and_refuses_an_unknown_grid(tmp_path, capsys):
     args = ["--root", str(tmp_path / "logs"), "--results", str(tmp_path / "results"), "--dry-run"]
     assert evidence.main(["smoke", *args]) == 0
     out = capsys.readouterr().out.splitlines()
-    assert len(out) == 4 + 2  # a probe per run (2 seeds x 2 algorithms), a t-SNE per seed
-    assert all(line.startswith("waiting") and "not finished (new)" in line for line in out if "probe" in line)
+    assert len(out) == 4 + 4 + 2  # a probe and latents per run (2 seeds x 2 algorithms), a t-SNE per seed
+    per_run = [line for line in out if "tsne" not in line]
+    assert len(per_run) == 8 and all(line.startswith("waiting") and "not finished (new)" in line for line in per_run)
+    assert all("waits for the latents of drq, drq_dsr" in line for line in out if "tsne" in line)
     assert not (tmp_path / "results").exists()  # a dry run writes nothing
     assert evidence.main(["nosuchgrid", *args]) == 2
     assert "Unknown grid 'nosuchgrid'" in capsys.readouterr().err

@@ -12,6 +12,11 @@ latent puts the two renderings of a state together; the panel title gives the la
 ``pair_distance_ratio``: the median distance between the two renderings of a state over the median
 distance between renderings of two different states (0 = background ignored, about 1 = the background
 dominates). t-SNE needs scikit-learn: ``pip install sb3-dsr[analysis]``.
+
+A grid's runs finish at different times, often on different machines, and models are not kept: so the
+evidence step saves each run's latents right after it (:func:`run_latents`, :func:`save_latents`: the run's
+own policy's episodes and random-action episodes that are the same for every run of a task and seed, behind
+both video splits) and draws the figure later from those files alone (:func:`tsne_from_latents`).
 """
 
 from __future__ import annotations
@@ -45,11 +50,17 @@ __all__ = [
     "STATES",
     "colour_values",
     "embed",
+    "latents_entry",
+    "load_latents",
     "main",
     "paired_observations",
     "pair_distance_ratio",
+    "panel_from_latents",
     "plot_tsne",
+    "run_latents",
     "run_tsne",
+    "save_latents",
+    "tsne_from_latents",
     "tsne_panels",
     "write_tsne_outputs",
 ]
@@ -129,6 +140,41 @@ def embed(latents: np.ndarray, seed: int = 0, perplexity: float = 30.0) -> np.nd
     return TSNE(n_components=2, perplexity=perplexity, init="pca", random_state=seed).fit_transform(latents)
 
 
+def latents_entry(
+    label: str, model: Any, observations: tuple[np.ndarray, np.ndarray], rollouts: Rollouts, colour: str, names: Any
+) -> dict[str, Any]:
+    """One model's latents of the paired observations and the colour of each: what a panel is made of.
+
+    :param observations: ``(train_video_observations, test_video_observations)`` of :func:`paired_observations`
+    :return: ``{"label", "class", "z_train", "z_test", "colours"}``; latents (N, L) float32, colours (2N,)
+    """
+    z_train, z_test = (encode(model.policy.encoder, obs) for obs in observations)
+    colours = np.concatenate([colour_values(colour, model, z, rollouts, names) for z in (z_train, z_test)])
+    return {
+        "label": label,
+        "class": type(model).__name__,
+        "z_train": z_train.astype(np.float32),
+        "z_test": z_test.astype(np.float32),
+        "colours": colours,
+    }
+
+
+def panel_from_latents(entry: dict[str, Any], seed: int = 0) -> dict[str, Any]:
+    """The t-SNE panel of one :func:`latents_entry`: the embedding and the pair distance ratios."""
+    z_train, z_test = entry["z_train"], entry["z_test"]
+    n = len(z_train)
+    points = embed(np.concatenate([z_train, z_test]), seed)
+    return {
+        "label": entry["label"],
+        "class": entry["class"],
+        "points": points,
+        "colours": entry["colours"],
+        "n_states": n,
+        "pair_distance_ratio": pair_distance_ratio(z_train, z_test, seed),
+        "tsne_pair_distance_ratio": pair_distance_ratio(points[:n], points[n:], seed),
+    }
+
+
 def tsne_panels(
     models: dict[str, Any],
     envs_by_split: dict[str, Any],
@@ -145,25 +191,12 @@ def tsne_panels(
     :param colour: see :func:`colour_values`
     :param seed: seeds the backgrounds, t-SNE and the pair statistic
     """
-    train_obs, test_obs = paired_observations(envs_by_split, rollouts, seed)
+    observations = paired_observations(envs_by_split, rollouts, seed)
     names = target_names(envs_by_split["test"])
-    panels = []
-    for label, model in models.items():
-        z_train, z_test = encode(model.policy.encoder, train_obs), encode(model.policy.encoder, test_obs)
-        points = embed(np.concatenate([z_train, z_test]), seed)
-        colours = np.concatenate([colour_values(colour, model, z, rollouts, names) for z in (z_train, z_test)])
-        panels.append(
-            {
-                "label": label,
-                "class": type(model).__name__,
-                "points": points,
-                "colours": colours,
-                "n_states": len(rollouts),
-                "pair_distance_ratio": pair_distance_ratio(z_train, z_test, seed),
-                "tsne_pair_distance_ratio": pair_distance_ratio(points[: len(rollouts)], points[len(rollouts) :], seed),
-            }
-        )
-    return panels
+    return [
+        panel_from_latents(latents_entry(label, model, observations, rollouts, colour, names), seed)
+        for label, model in models.items()
+    ]
 
 
 def plot_tsne(panels: list[dict[str, Any]], out: str | Path, colour: str, title: str = "") -> Path:
@@ -268,6 +301,116 @@ def run_tsne(
         "runs": [str(spec.zip_path) for spec in specs],
         "states": len(rollouts),
         "colour": colour,
+        "seed": seed,
+        "panels": {
+            p["label"]: {k: p[k] for k in ("class", "pair_distance_ratio", "tsne_pair_distance_ratio")} for p in panels
+        },
+    }
+    return panels, stats
+
+
+def run_latents(
+    path: str | Path,
+    env_id: str,
+    label: str | None = None,
+    n_states: int = STATES,
+    episodes: int = 2,
+    colour: str = "value",
+    which: str = "final",
+    env_kwargs: dict[str, Any] | None = None,
+    max_steps: int | None = None,
+    seed: int = 0,
+    device: str = "auto",
+) -> dict[str, Any]:
+    """One run's t-SNE latents, for a figure drawn later without the model (:func:`tsne_from_latents`).
+
+    The states are ``episodes`` of the run's own policy and ``episodes`` of random actions (the same for every
+    run of ``env_id`` with this ``seed``), subsampled to ``n_states``, each behind a training and a test video.
+    The arguments are those of :func:`run_tsne`, for one run.
+
+    :return: a :func:`latents_entry` with the states' identity (``state_sources``, ``episode_seeds`` and the
+        physics step ``state_steps`` of each, (N,) arrays), ``env``, ``run``, ``colour``, ``seed`` and
+        ``sources`` (states per action source) added; :func:`save_latents` writes it
+    """
+    spec = resolve_model(path, which)
+    if spec.env_id is not None and spec.env_id != env_id:
+        raise ProbeInputError(f"{spec.run_dir} is a run of {spec.env_id}, not of {env_id}: pass a run of {env_id}.")
+    kwargs = {**spec.env_kwargs, **(env_kwargs or {})}
+    kwargs.pop("videos", None)
+    model = load_model(spec, device)
+    label = label or type(model).__name__
+    envs_by_split = {split: make_dmc_env(env_id, kwargs, split) for split in ("train", "test")}
+    try:
+        check_observation_space(model, envs_by_split["train"], spec)
+        policy = collect(
+            envs_by_split["test"],
+            episodes,
+            seed + 100_000,
+            act=lambda obs: model.predict(obs, deterministic=True)[0],
+            source="policy",
+            max_steps=max_steps,
+        )
+        pool = concatenate(
+            [policy, collect(envs_by_split["test"], episodes, seed, source="random", max_steps=max_steps)]
+        )
+        rng = np.random.default_rng(seed)
+        rollouts = pool.subset(np.sort(rng.choice(len(pool), size=min(n_states, len(pool)), replace=False)))
+        observations = paired_observations(envs_by_split, rollouts, seed)
+        entry = latents_entry(label, model, observations, rollouts, colour, target_names(envs_by_split["test"]))
+    finally:
+        for env in envs_by_split.values():
+            env.close()
+    sources, counts = np.unique(rollouts.sources, return_counts=True)
+    entry.update(
+        state_sources=np.asarray(rollouts.sources).astype(str),
+        episode_seeds=np.asarray(rollouts.episode_seeds),
+        state_steps=np.asarray(rollouts.frame_steps[:, -1]),
+        env=env_id,
+        run=str(spec.zip_path),
+        colour=colour,
+        seed=seed,
+        sources={str(k): int(v) for k, v in zip(sources, counts, strict=True)},
+    )
+    return entry
+
+
+_LATENT_ARRAYS = ("z_train", "z_test", "colours", "state_sources", "episode_seeds", "state_steps")
+
+
+def save_latents(entry: dict[str, Any], path: str | Path) -> Path:
+    """Write a :func:`run_latents` entry as a compressed ``.npz`` (arrays, and the rest as JSON), atomically."""
+    path = Path(path)
+    meta = {k: v for k, v in entry.items() if k not in _LATENT_ARRAYS}
+    with atomic_path(path, ".npz") as tmp:
+        np.savez_compressed(tmp, meta=np.array(json.dumps(meta)), **{k: entry[k] for k in _LATENT_ARRAYS})
+    return path
+
+
+def load_latents(path: str | Path) -> dict[str, Any]:
+    """The entry that :func:`save_latents` wrote."""
+    with np.load(path, allow_pickle=False) as data:
+        return {**json.loads(str(data["meta"])), **{k: data[k] for k in _LATENT_ARRAYS}}
+
+
+def tsne_from_latents(entries: Sequence[dict[str, Any]], seed: int = 0) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """The panels and statistics of :func:`run_tsne` from saved :func:`run_latents` entries of one task, one
+    panel per entry in the given order. Each panel's states are its own run's (see :func:`run_latents`).
+
+    :param seed: seeds t-SNE and the pair statistic
+    """
+    envs = {entry["env"] for entry in entries}
+    if len(envs) != 1:
+        raise ProbeInputError(f"t-SNE latents of one task are needed, got {sorted(envs)}.")
+    colours = {entry["colour"] for entry in entries}
+    if len(colours) != 1:
+        raise ProbeInputError(f"the latents are coloured differently ({sorted(colours)}): save them with one colour.")
+    panels = [panel_from_latents(entry, seed) for entry in entries]
+    stats = {
+        "env": envs.pop(),
+        "runs": [entry["run"] for entry in entries],
+        "states": min(len(entry["z_train"]) for entry in entries),
+        "states_of": "each run's own policy and random actions",
+        "colour": colours.pop(),
         "seed": seed,
         "panels": {
             p["label"]: {k: p[k] for k in ("class", "pair_distance_ratio", "tsne_pair_distance_ratio")} for p in panels

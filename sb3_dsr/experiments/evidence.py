@@ -11,8 +11,11 @@ results tree beside each run's evaluations and are committed with them:
 
 * ``RESULTS/<algo>/<env>/seed_<seed>/probe.json`` and ``probe.md``: :func:`sb3_dsr.analysis.probe.run_probe`
   with its default arguments (the protocol's "no selection": every run, its final model);
-* ``RESULTS/tsne/<env>_seed<seed>.png`` and ``.json``: :func:`sb3_dsr.analysis.tsne.run_tsne` of the runs of one
-  task and seed side by side (one panel per algorithm, in the grid's order), once all of them are finished.
+* ``RESULTS/<algo>/<env>/seed_<seed>/tsne_latents.npz``: :func:`sb3_dsr.analysis.tsne.run_latents`, the run's
+  latents of states from its own policy and from random actions, behind training and test videos;
+* ``RESULTS/tsne/<env>_seed<seed>.png`` and ``.json``: the t-SNE of the runs of one task and seed side by side
+  (one panel per algorithm, in the grid's order), drawn from their latents files once all of them are in the
+  results tree. It needs no model, so runs finished on different machines meet in one figure.
 
 Whatever is already in the results tree is skipped, so the command can be run again at any time; a run that
 is not finished yet (or whose model is on another machine) is listed and left for later. ``make report``
@@ -38,8 +41,10 @@ from sb3_dsr.experiments.runner import results_dir, run_dir, run_status
 __all__ = [
     "PROBE_STEM",
     "TSNE_DIR",
+    "LATENTS_FILE",
     "EvidenceStep",
     "evidence_after_run",
+    "latents_path",
     "plan_evidence",
     "probe_path",
     "run_evidence",
@@ -48,6 +53,8 @@ __all__ = [
 
 #: The probe's outputs in a run's results folder: ``probe.json`` and ``probe.md``.
 PROBE_STEM = "probe"
+#: A run's t-SNE latents in its results folder.
+LATENTS_FILE = "tsne_latents.npz"
 #: The t-SNE figures' folder in the results tree.
 TSNE_DIR = "tsne"
 _DMC_PREFIX = "DistractingDMC-"
@@ -55,9 +62,10 @@ _DMC_PREFIX = "DistractingDMC-"
 
 @dataclass(frozen=True)
 class EvidenceStep:
-    """One thing to do (or that waits): a probe of one run or a t-SNE of the runs of one task and seed."""
+    """One thing to do (or that waits): a probe or the t-SNE latents of one run, or the t-SNE figure of the runs
+    of one task and seed."""
 
-    kind: str  # "probe" | "tsne"
+    kind: str  # "probe" | "latents" | "tsne"
     specs: tuple[RunSpec, ...]
     state: str  # "todo" | "done" | "waiting"
     why: str = ""
@@ -65,14 +73,19 @@ class EvidenceStep:
     @property
     def name(self) -> str:
         first = self.specs[0]
-        if self.kind == "probe":
-            return f"probe {first.name}"
+        if self.kind in ("probe", "latents"):
+            return f"{self.kind} {first.name}"
         return f"tsne {first.env} seed {first.seed} ({', '.join(s.algo for s in self.specs)})"
 
 
 def probe_path(results: str | os.PathLike, spec: RunSpec) -> Path:
     """``probe.json`` of ``spec`` in the results tree."""
     return results_dir(results, spec) / f"{PROBE_STEM}.json"
+
+
+def latents_path(results: str | os.PathLike, spec: RunSpec) -> Path:
+    """``tsne_latents.npz`` of ``spec`` in the results tree."""
+    return results_dir(results, spec) / LATENTS_FILE
 
 
 def tsne_paths(results: str | os.PathLike, env: str, seed: int) -> tuple[Path, Path]:
@@ -93,17 +106,19 @@ def _model_here(root: str | os.PathLike, spec: RunSpec, results: str | os.PathLi
 
 
 def plan_evidence(specs: Sequence[RunSpec], root: str | os.PathLike, results: str | os.PathLike) -> list[EvidenceStep]:
-    """Every probe and t-SNE of the DistractingDMC runs in ``specs``, with its state."""
+    """Every probe, latents file and t-SNE figure of the DistractingDMC runs in ``specs``, with its state, in
+    the order they can be done (a figure after the latents it is drawn from)."""
     dmc = [spec for spec in specs if spec.env.startswith(_DMC_PREFIX)]
     steps = []
-    available = {}
+    latents_coming = {}  # spec -> whether its latents file is there or can be made here
     for spec in dmc:
         here, why = _model_here(root, spec, results)
-        available[spec] = here
-        if probe_path(results, spec).is_file():
-            steps.append(EvidenceStep("probe", (spec,), "done"))
-        else:
-            steps.append(EvidenceStep("probe", (spec,), "todo" if here else "waiting", why))
+        for kind, output in (("probe", probe_path(results, spec)), ("latents", latents_path(results, spec))):
+            if output.is_file():
+                steps.append(EvidenceStep(kind, (spec,), "done"))
+            else:
+                steps.append(EvidenceStep(kind, (spec,), "todo" if here else "waiting", why))
+        latents_coming[spec] = here or latents_path(results, spec).is_file()
     by_task_seed: dict[tuple[str, int], list[RunSpec]] = defaultdict(list)
     for spec in dmc:
         by_task_seed[(spec.env, spec.seed)].append(spec)
@@ -115,8 +130,8 @@ def plan_evidence(specs: Sequence[RunSpec], root: str | os.PathLike, results: st
         if tsne_paths(results, env, seed)[1].is_file():
             steps.append(EvidenceStep("tsne", tuple(group), "done"))
             continue
-        missing = [spec.algo for spec in group if not available[spec]]
-        why = f"waits for {', '.join(missing)}" if missing else ""
+        missing = [spec.algo for spec in group if not latents_coming[spec]]
+        why = f"waits for the latents of {', '.join(missing)}" if missing else ""
         steps.append(EvidenceStep("tsne", tuple(group), "waiting" if missing else "todo", why))
     return steps
 
@@ -134,7 +149,11 @@ def _step_lock(root: str | os.PathLike, step: EvidenceStep) -> Iterator[None]:
 
 def _output(results: str | os.PathLike, step: EvidenceStep) -> Path:
     first = step.specs[0]
-    return probe_path(results, first) if step.kind == "probe" else tsne_paths(results, first.env, first.seed)[1]
+    if step.kind == "probe":
+        return probe_path(results, first)
+    if step.kind == "latents":
+        return latents_path(results, first)
+    return tsne_paths(results, first.env, first.seed)[1]
 
 
 def run_evidence(
@@ -151,11 +170,12 @@ def run_evidence(
     :param root: the grid's log root (where the models are)
     :param results: the results tree (outputs are written there; what is there is skipped)
     :param probe_kwargs: arguments of :func:`sb3_dsr.analysis.probe.run_probe` (default: its defaults)
-    :param tsne_kwargs: arguments of :func:`sb3_dsr.analysis.tsne.run_tsne` (default: its defaults)
+    :param tsne_kwargs: arguments of :func:`sb3_dsr.analysis.tsne.run_latents` (default: its defaults; its
+        ``seed`` also seeds the figure)
     :param log: where progress lines go
     """
     from sb3_dsr.analysis.probe import run_probe, write_outputs
-    from sb3_dsr.analysis.tsne import run_tsne, write_tsne_outputs
+    from sb3_dsr.analysis.tsne import load_latents, run_latents, save_latents, tsne_from_latents, write_tsne_outputs
 
     plan = plan_evidence(specs, root, results)
     for step in plan:
@@ -169,14 +189,15 @@ def run_evidence(
                 (spec,) = step.specs
                 result = run_probe(run_dir(root, spec), spec.env, **(probe_kwargs or {}))
                 written = write_outputs(result, results_dir(results, spec) / PROBE_STEM)
+            elif step.kind == "latents":
+                (spec,) = step.specs
+                entry = run_latents(run_dir(root, spec), spec.env, label=spec.algo, **(tsne_kwargs or {}))
+                written = [save_latents(entry, latents_path(results, spec))]
             else:
                 first = step.specs[0]
-                panels, stats = run_tsne(
-                    [run_dir(root, spec) for spec in step.specs],
-                    first.env,
-                    labels=[spec.algo for spec in step.specs],
-                    **(tsne_kwargs or {}),
-                )
+                entries = [load_latents(latents_path(results, spec)) for spec in step.specs]
+                panels, stats = tsne_from_latents(entries, seed=(tsne_kwargs or {}).get("seed", 0))
+                stats["run_seed"] = first.seed
                 written = write_tsne_outputs(panels, stats, *tsne_paths(results, first.env, first.seed))
             log(f"{step.name}: wrote {', '.join(str(path) for path in written)}")
     return plan
@@ -189,8 +210,8 @@ def evidence_after_run(
     results: str | os.PathLike,
     kwargs: dict[str, dict[str, Any]] | None = None,
 ) -> str:
-    """The evidence steps that the end of ``spec`` makes possible: its probe, and the t-SNE of its task and seed
-    once every run of it in ``specs`` is finished. Runs right after the run, while its model is surely on this
+    """The evidence steps that the end of ``spec`` makes possible: its probe and t-SNE latents, and the t-SNE
+    figure of its task and seed once the latents of every run of it in ``specs`` are in. Runs right after the run, while its model is surely on this
     machine. A failure is returned as text, not raised: the run itself is finished and collected, and
     ``make evidence`` redoes the step as long as the model is here.
 
@@ -222,7 +243,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--dry-run", action="store_true", help="list the steps and their state, do nothing")
     parser.add_argument("--episodes", type=int, default=None, help="probe: episodes per set (default: the probe's)")
     parser.add_argument("--max-steps", type=int, default=None, help="probe and t-SNE: agent steps per episode")
-    parser.add_argument("--states", type=int, default=None, help="t-SNE: states (default: the t-SNE's)")
+    parser.add_argument("--states", type=int, default=None, help="t-SNE: states per run (default: the t-SNE's)")
     args = parser.parse_args(argv)
     try:
         specs = grid(args.grid)

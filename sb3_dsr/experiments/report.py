@@ -405,7 +405,7 @@ def tsne_table(roots: Iterable[str | Path], out_dir: Path) -> tuple[str, list[Pa
                 pictures.append(target)
             for label, panel in stats["panels"].items():
                 rows.append(
-                    f"| {stats['env']} | {stats.get('seed', '')} | {label} | {panel['pair_distance_ratio']:.3f} "
+                    f"| {stats['env']} | {stats.get('run_seed', '')} | {label} | {panel['pair_distance_ratio']:.3f} "
                     f"| {panel['tsne_pair_distance_ratio']:.3f} | {stats['states']} |"
                 )
     if not rows:
