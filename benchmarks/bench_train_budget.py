@@ -41,6 +41,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--rounds", type=int, default=6, help="interleaved rounds after the warm-up")
     parser.add_argument("--batch-size", type=int, default=32)
+    parser.add_argument("--size", type=int, default=84, help="frame size (the mini grid uses 64)")
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="torch thread counts to compare")
     parser.add_argument("--steps", type=int, default=2250, help="make train's STEPS, for the projection")
     parser.add_argument("--eval-freq", type=int, default=450, help="make train's EVAL_FREQ")
@@ -48,7 +49,7 @@ def main() -> None:
     args = parser.parse_args()
     print(f"machine load before (uptime): {_load()}")
 
-    env = gym.make(ENV_ID, **ENV_KWARGS)
+    env = gym.make(ENV_ID, **ENV_KWARGS, size=args.size)
     obs, _ = env.reset(seed=0)
     models = {}
     for cls in (DrQDSR, DrQ):
@@ -82,7 +83,9 @@ def main() -> None:
             acting[n].append((time.perf_counter() - start) / 10)
     env.close()
 
-    print(f"\n{args.rounds} interleaved rounds, batch {args.batch_size}, median [min - max] ms:\n")
+    print(
+        f"\n{args.rounds} interleaved rounds, {args.size}x{args.size}, batch {args.batch_size}, median [min - max] ms:\n"
+    )
     print("| torch threads | DrQDSR gradient step | DrQ gradient step | acting (DrQDSR predict) |")
     print("|---|---|---|---|")
     for n in args.threads:

@@ -233,6 +233,19 @@ def plot_tsne(panels: list[dict[str, Any]], out: str | Path, colour: str, title:
     return out
 
 
+def _pick_states(parts: Sequence[Rollouts], n_states: int, seed: int) -> Rollouts:
+    """``n_states`` samples (in their original order) drawn without replacement from the pooled ``parts``."""
+    pool = concatenate(parts)
+    rng = np.random.default_rng(seed)
+    return pool.subset(np.sort(rng.choice(len(pool), size=min(n_states, len(pool)), replace=False)))
+
+
+def _panel_stats(panels: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Each panel's JSON-ready statistics, by label."""
+    keys = ("class", "pair_distance_ratio", "tsne_pair_distance_ratio")
+    return {panel["label"]: {key: panel[key] for key in keys} for panel in panels}
+
+
 def run_tsne(
     paths: Sequence[str | Path],
     env_id: str,
@@ -289,9 +302,7 @@ def run_tsne(
             for i, (label, model) in enumerate(zip(labels, models, strict=True))
         ]
         parts.append(collect(envs_by_split["test"], episodes, seed, source="random", max_steps=max_steps))
-        pool = concatenate(parts)
-        rng = np.random.default_rng(seed)
-        rollouts = pool.subset(np.sort(rng.choice(len(pool), size=min(n_states, len(pool)), replace=False)))
+        rollouts = _pick_states(parts, n_states, seed)
         panels = tsne_panels(dict(zip(labels, models, strict=True)), envs_by_split, rollouts, colour, seed)
     finally:
         for env in envs_by_split.values():
@@ -302,9 +313,7 @@ def run_tsne(
         "states": len(rollouts),
         "colour": colour,
         "seed": seed,
-        "panels": {
-            p["label"]: {k: p[k] for k in ("class", "pair_distance_ratio", "tsne_pair_distance_ratio")} for p in panels
-        },
+        "panels": _panel_stats(panels),
     }
     return panels, stats
 
@@ -350,11 +359,8 @@ def run_latents(
             source="policy",
             max_steps=max_steps,
         )
-        pool = concatenate(
-            [policy, collect(envs_by_split["test"], episodes, seed, source="random", max_steps=max_steps)]
-        )
-        rng = np.random.default_rng(seed)
-        rollouts = pool.subset(np.sort(rng.choice(len(pool), size=min(n_states, len(pool)), replace=False)))
+        random = collect(envs_by_split["test"], episodes, seed, source="random", max_steps=max_steps)
+        rollouts = _pick_states([policy, random], n_states, seed)
         observations = paired_observations(envs_by_split, rollouts, seed)
         entry = latents_entry(label, model, observations, rollouts, colour, target_names(envs_by_split["test"]))
     finally:
@@ -412,9 +418,7 @@ def tsne_from_latents(entries: Sequence[dict[str, Any]], seed: int = 0) -> tuple
         "states_of": "each run's own policy and random actions",
         "colour": colours.pop(),
         "seed": seed,
-        "panels": {
-            p["label"]: {k: p[k] for k in ("class", "pair_distance_ratio", "tsne_pair_distance_ratio")} for p in panels
-        },
+        "panels": _panel_stats(panels),
     }
     return panels, stats
 
