@@ -73,6 +73,7 @@ def grid_runs(tmp_path_factory: pytest.TempPathFactory) -> dict:
         with np.load(directory / "evaluations.npz") as evaluations:
             evaluations_at_kill = {key: evaluations[key].copy() for key in evaluations.files}
         straight_result = uninterrupted.result(timeout=600)
+    resume_command, _ = runner.command_for(killed, SPEC, threads=2)
     resumed_result = runner.run_grid([SPEC], killed, keep_replay_buffers=True, results=results)[0]
     return {
         "straight": straight,
@@ -82,6 +83,7 @@ def grid_runs(tmp_path_factory: pytest.TempPathFactory) -> dict:
         "resumed_result": resumed_result,
         "at_kill": at_kill,
         "evaluations_at_kill": evaluations_at_kill,
+        "resume_command": resume_command,
     }
 
 
@@ -96,6 +98,7 @@ def test_killed_run_resumes_to_the_same_end_as_an_uninterrupted_one(grid_runs):
     assert resumed.error is None, resumed.error
     # Resumed from the last checkpoint committed before the kill: at most one interval of work was lost.
     assert resumed.action == f"resumed from {checkpoint}"
+    assert grid_runs["resume_command"][-4:] == ["resume", str(killed_dir), "--num-threads", "2"]  # the runner's threads
     for directory in (straight_dir, killed_dir):
         assert runner.final_timesteps(directory / f"{ENV_ID}.zip") == N
         assert json.loads((directory / runner.DONE_FILE).read_text())["num_timesteps"] == N

@@ -191,14 +191,16 @@ def command_for(
 
     For a new run, a directory left by an attempt that died before its first checkpoint is removed. ``device``
     (``"cuda"``, ``"cuda:1"``, ``"cpu"``; ``None``: rl-zoo3's ``auto``) goes into a new run's command, so a
-    resumed run keeps the device it was started with.
+    resumed run keeps the device it was started with; ``threads`` is the runner's own, for a resumed run too
+    (a run started beside another on one core each can be finished alone on two).
     """
     status, steps = run_status(root, spec)
     directory = run_dir(root, spec)
     if status == "done":
         raise RunFailed(f"{spec.name} is finished already ({directory / DONE_FILE}).")
     if status == "resumable":
-        return [sys.executable, "-m", "sb3_dsr.zoo", "resume", str(directory)], f"resumed from {steps}"
+        command = [sys.executable, "-m", "sb3_dsr.zoo", "resume", str(directory), "--num-threads", str(threads)]
+        return command, f"resumed from {steps}"
     algo_dir = directory.parent
     others = sorted(p.name for p in algo_dir.glob(f"{spec.env}_*") if p.is_dir() and p != directory)
     if others:
