@@ -61,18 +61,24 @@ format: $(STAMP)
 # summary (the evaluation return, where the logs and model are, how to watch the agent) and writes
 # learning_curve.png and agent.gif next to the model. The budget is sized for about 10 minutes on 2 cores:
 # STEPS agent steps (x4 frames), of which the first 1000 are random (learning_starts), batch 32 instead of
-# Table A1's 256, EVAL_EPISODES test episodes every EVAL_FREQ steps, and one torch thread (THREADS): two
-# threads were 8x slower per gradient step on a 2-core machine that other work kept busy, one is robust.
-# STEPS=125000 TRAIN_ARGS= is the paper's run. A killed run resumes: python -m sb3_dsr.zoo resume <run dir>.
+# Table A1's 256, 64x64 frames instead of 84x84 (ENV_KWARGS, the mini grid's settings; on another ENV the
+# YAML's own env_kwargs unless ENV_KWARGS is given, since rl-zoo3's --env-kwargs replaces them all),
+# EVAL_EPISODES test episodes every EVAL_FREQ steps. Torch threads: THREADS if given, else one per idle core,
+# at most 2 (two threads on two busy cores were 8x slower per gradient step than one; on idle cores 1.7x faster).
+# STEPS=125000 TRAIN_ARGS= ENV_KWARGS= is the paper's run. A killed run resumes: python -m sb3_dsr.zoo resume <run dir>.
 STEPS ?= 2250
 EVAL_FREQ ?= 450
 EVAL_EPISODES ?= 5
 SAVE_FREQ ?= 1000
 TRAIN_ARGS ?= -params batch_size:32
+MAIN_JOB_ENV_KWARGS = action_repeat:4 size:64 "distraction:'hard'" "protocol:'paper'" "videos:'train'"
+ENV_KWARGS ?= $(if $(filter DistractingDMC-reacher-easy-v0,$(ENV)),$(MAIN_JOB_ENV_KWARGS))
+IDLE_CORES = $(shell $(PYTHON) -c "import os; print(max(1, min(2, (os.cpu_count() or 1) - round(os.getloadavg()[0]))))")
+TRAIN_THREADS = $(if $(filter command line environment environment override,$(origin THREADS)),$(THREADS),$(IDLE_CORES))
 train: $(STAMP)
 	$(PYTHON) -m sb3_dsr.zoo train --algo $(ALGO) --env $(ENV) -n $(STEPS) --seed $(SEED) -f $(LOGDIR) \
-		--eval-freq $(EVAL_FREQ) --eval-episodes $(EVAL_EPISODES) --save-freq $(SAVE_FREQ) --num-threads $(THREADS) \
-		--progress $(TRAIN_ARGS)
+		--eval-freq $(EVAL_FREQ) --eval-episodes $(EVAL_EPISODES) --save-freq $(SAVE_FREQ) \
+		--num-threads $(TRAIN_THREADS) --progress $(if $(ENV_KWARGS),--env-kwargs $(ENV_KWARGS)) $(TRAIN_ARGS)
 
 # Experiment grids (sb3_dsr/experiments/grids.py) through the runner: runs whose results are in
 # results/<grid>/ are skipped, finished ones are copied there, killed ones resume from their last checkpoint;
