@@ -22,9 +22,10 @@ both video splits) and draws the figure later from those files alone (:func:`tsn
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +37,7 @@ from sb3_dsr.analysis.encoding import encode, module_device
 from sb3_dsr.analysis.rollouts import Rollouts, collect, concatenate, rerender, sample_backgrounds
 from sb3_dsr.analysis.runs import (
     MODEL_FILES,
+    ModelSpec,
     ProbeInputError,
     check_observation_space,
     load_model,
@@ -233,6 +235,35 @@ def plot_tsne(panels: list[dict[str, Any]], out: str | Path, colour: str, title:
     return out
 
 
+def _load_runs(
+    paths: Sequence[str | Path], env_id: str, which: str, env_kwargs: dict[str, Any] | None, device: str
+) -> tuple[list[ModelSpec], list[Any], dict[str, Any]]:
+    """The runs' specs and models, each checked to be a run of ``env_id``, and the env kwargs to draw with: the
+    first run's with ``env_kwargs`` on top, less ``videos`` (each split gets its own)."""
+    specs = [resolve_model(path, which) for path in paths]
+    for spec in specs:
+        if spec.env_id is not None and spec.env_id != env_id:
+            raise ProbeInputError(f"{spec.run_dir} is a run of {spec.env_id}, not of {env_id}: pass runs of {env_id}.")
+    kwargs = {**specs[0].env_kwargs, **(env_kwargs or {})}
+    kwargs.pop("videos", None)
+    return specs, [load_model(spec, device) for spec in specs], kwargs
+
+
+@contextlib.contextmanager
+def _video_envs(
+    env_id: str, kwargs: dict[str, Any], specs: Sequence[ModelSpec], models: Sequence[Any]
+) -> Iterator[dict[str, Any]]:
+    """``{"train": env, "test": env}`` of ``kwargs``, checked against every model's observation space, closed after."""
+    envs_by_split = {split: make_dmc_env(env_id, kwargs, split) for split in ("train", "test")}
+    try:
+        for model, spec in zip(models, specs, strict=True):
+            check_observation_space(model, envs_by_split["train"], spec)
+        yield envs_by_split
+    finally:
+        for env in envs_by_split.values():
+            env.close()
+
+
 def _pick_states(parts: Sequence[Rollouts], n_states: int, seed: int) -> Rollouts:
     """``n_states`` samples (in their original order) drawn without replacement from the pooled ``parts``."""
     pool = concatenate(parts)
@@ -276,20 +307,11 @@ def run_tsne(
     """
     if labels is not None and len(labels) != len(paths):
         raise ProbeInputError(f"--labels: give one per run ({len(paths)}), got {len(labels)}.")
-    specs = [resolve_model(path, which) for path in paths]
-    for spec in specs:
-        if spec.env_id is not None and spec.env_id != env_id:
-            raise ProbeInputError(f"{spec.run_dir} is a run of {spec.env_id}, not of {env_id}: pass runs of one task.")
-    kwargs = {**specs[0].env_kwargs, **(env_kwargs or {})}
-    kwargs.pop("videos", None)
-    models = [load_model(spec, device) for spec in specs]
+    specs, models, kwargs = _load_runs(paths, env_id, which, env_kwargs, device)
     labels = list(labels or [type(model).__name__ for model in models])
     if len(set(labels)) != len(labels):
         labels = [f"{label} ({i + 1})" for i, label in enumerate(labels)]
-    envs_by_split = {split: make_dmc_env(env_id, kwargs, split) for split in ("train", "test")}
-    try:
-        for model, spec in zip(models, specs, strict=True):
-            check_observation_space(model, envs_by_split["train"], spec)
+    with _video_envs(env_id, kwargs, specs, models) as envs_by_split:
         parts = [
             collect(
                 envs_by_split["test"],
@@ -304,9 +326,6 @@ def run_tsne(
         parts.append(collect(envs_by_split["test"], episodes, seed, source="random", max_steps=max_steps))
         rollouts = _pick_states(parts, n_states, seed)
         panels = tsne_panels(dict(zip(labels, models, strict=True)), envs_by_split, rollouts, colour, seed)
-    finally:
-        for env in envs_by_split.values():
-            env.close()
     stats = {
         "env": env_id,
         "runs": [str(spec.zip_path) for spec in specs],
@@ -341,16 +360,9 @@ def run_latents(
         physics step ``state_steps`` of each, (N,) arrays), ``env``, ``run``, ``colour``, ``seed`` and
         ``sources`` (states per action source) added; :func:`save_latents` writes it
     """
-    spec = resolve_model(path, which)
-    if spec.env_id is not None and spec.env_id != env_id:
-        raise ProbeInputError(f"{spec.run_dir} is a run of {spec.env_id}, not of {env_id}: pass a run of {env_id}.")
-    kwargs = {**spec.env_kwargs, **(env_kwargs or {})}
-    kwargs.pop("videos", None)
-    model = load_model(spec, device)
+    (spec,), (model,), kwargs = _load_runs([path], env_id, which, env_kwargs, device)
     label = label or type(model).__name__
-    envs_by_split = {split: make_dmc_env(env_id, kwargs, split) for split in ("train", "test")}
-    try:
-        check_observation_space(model, envs_by_split["train"], spec)
+    with _video_envs(env_id, kwargs, [spec], [model]) as envs_by_split:
         policy = collect(
             envs_by_split["test"],
             episodes,
@@ -363,9 +375,6 @@ def run_latents(
         rollouts = _pick_states([policy, random], n_states, seed)
         observations = paired_observations(envs_by_split, rollouts, seed)
         entry = latents_entry(label, model, observations, rollouts, colour, target_names(envs_by_split["test"]))
-    finally:
-        for env in envs_by_split.values():
-            env.close()
     sources, counts = np.unique(rollouts.sources, return_counts=True)
     entry.update(
         state_sources=np.asarray(rollouts.sources).astype(str),
