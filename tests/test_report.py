@@ -94,6 +94,27 @@ def test_runs_in_a_results_tree_are_identified_by_their_run_file(tmp_path):
     assert runs[1].final == 601.0 and runs[1].best == 601.0
 
 
+def test_machines_table_counts_runs_and_segments_per_machine_and_precision(tmp_path):
+    amx = {"cpu": "Xeon", "torch_cpu_capability": "AVX512", "cpu_native_bf16": True, "device": "cpu",
+           "encoder_dtype": "bfloat16", "torch": "2.13.0", "code_revision": "a" * 40}  # fmt: skip
+    avx2 = {**amx, "cpu": "EPYC", "torch_cpu_capability": "AVX2", "cpu_native_bf16": False, "encoder_dtype": "float32"}
+    segments = {0: [{"start": 0, "machine": avx2}], 1: [{"start": 0, "machine": amx}, {"start": 500, "machine": avx2}]}
+    for seed in (0, 1, 2):  # seed 2: a run file from before the machine record
+        folder = tmp_path / "drq" / REACHER / f"seed_{seed}"
+        folder.mkdir(parents=True)
+        np.savez(folder / "evaluations.npz", timesteps=[2500], results=[[1.0]], ep_lengths=[[1]])
+        run = {"algo": "drq", "env": REACHER, "seed": seed, "segments": segments.get(seed, [{"start": 0}])}
+        (folder / "sb3_dsr_run.json").write_text(json.dumps(run))
+    runs = report.find_runs([tmp_path])
+    assert runs[1].machines == [amx, avx2]
+    rows = report.machines_table(runs).splitlines()[2:]
+    assert sorted(rows) == sorted([
+        "| EPYC | AVX2 | cpu | float32 | 2.13.0 | aaaaaaaaaaaa | 2 | 2 |",  # seed 0, and seed 1's second segment
+        "| Xeon | AVX512, native bf16 | cpu | bfloat16 | 2.13.0 | aaaaaaaaaaaa | 1 | 1 |",
+        "| not recorded | not recorded | not recorded | not recorded | not recorded | not recorded | 1 | 1 |",
+    ])  # fmt: skip
+
+
 def test_task_table_best_and_final_against_numpy(logs):
     root, truth = logs
     table = report.task_table(report.find_runs([root]))
@@ -147,6 +168,7 @@ def test_report_command_writes_tables_with_metrics_and_learning_curve_pngs(logs,
     assert "| DistractingDMC | drq_dsr | 2 x 3 |" in text
     assert "| DrivingDistracted-v0 | drq | 1 | 20,000 | 21.0 | 21.0 |" in text  # one seed: no ± term
     assert "| DrivingDistracted-v0 | drq | 1 | 21.0 | 210.00 |" in text  # the distance at the final evaluation
+    assert "## Where the runs ran" in text and "| not recorded |" in text  # these made-up runs have no record
     for name in ("learning_curves.png", f"curve_{REACHER}.png", f"curve_{WALKER}.png"):
         image = matplotlib.image.imread(out / name)
         assert image.ndim == 3 and image.shape[0] > 100 and image.shape[1] > 100

@@ -21,6 +21,8 @@ from stable_baselines3.common.save_util import load_from_pkl
 from envs.toy import PixelPointMassEnv
 from sb3_dsr import DrQ, DrQDSR
 from sb3_dsr.analysis.tsne import load_latents, pair_distance_ratio
+from sb3_dsr.common import provenance
+from sb3_dsr.drq.policies import resolve_autocast_dtype
 from sb3_dsr.experiments import evidence, report, runner
 from sb3_dsr.experiments.grids import RunSpec, grid
 from sb3_dsr.zoo.callbacks import CHECKPOINT_MANIFEST, ResumableCheckpointCallback, latest_checkpoint
@@ -109,6 +111,15 @@ def test_killed_run_resumes_to_the_same_end_as_an_uninterrupted_one(grid_runs):
         np.testing.assert_array_equal(b["results"][: kept.sum()], before["results"][kept])  # history continued
     run = json.loads((killed_dir / "sb3_dsr_run.json").read_text())
     assert [segment["start"] for segment in run["segments"]] == [0, checkpoint]
+    # Each segment says where it ran: this machine, these versions, the encoder precision "auto" chose here.
+    expected_dtype = str(resolve_autocast_dtype("auto", th.device("cpu")) or th.float32)
+    for segment in run["segments"]:
+        machine = segment["machine"]
+        assert machine["cpu"] == provenance.cpu_model() and machine["torch"] == th.__version__
+        assert machine["torch_threads"] == 1 and machine["device"] == "cpu"
+        assert machine["encoder_dtype"] == expected_dtype.removeprefix("torch.")
+        assert machine["code_revision"] == provenance.code_revision()
+    assert run["segments"][1]["machine"]["recorded"] >= run["segments"][0]["machine"]["recorded"]
     checkpoints = sorted(p.name for p in straight_dir.glob("rl_model_*_steps.zip"))
     assert checkpoints == sorted(p.name for p in killed_dir.glob("rl_model_*_steps.zip"))
     # Only the newest replay buffer is kept, and the resumed run's holds the transitions from before the kill.

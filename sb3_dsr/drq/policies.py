@@ -29,7 +29,7 @@ PRECISIONS = ("auto", "fp32", "bf16")
 
 
 @cache
-def _cpu_has_fast_bf16() -> bool:
+def cpu_has_native_bf16() -> bool:
     """True where oneDNN runs bf16 convolutions natively (AMX or AVX512-BF16)."""
     try:
         return bool(th.ops.mkldnn._is_mkldnn_bf16_supported())
@@ -52,7 +52,7 @@ def resolve_autocast_dtype(precision: str, device: th.device) -> th.dtype | None
     if device.type == "cuda":
         return th.bfloat16 if th.cuda.is_bf16_supported() else None
     if device.type == "cpu":
-        return th.bfloat16 if _cpu_has_fast_bf16() else None
+        return th.bfloat16 if cpu_has_native_bf16() else None
     return None
 
 
@@ -185,7 +185,7 @@ class PixelEncoder(BaseFeaturesExtractor):
         if not (self.fused_conv_relu and self.channels_last and x.device.type == "cpu"):
             return False
         # oneDNN's fused op has no bf16 kernel without AVX-512 (it raises); plain convolutions emulate bf16 there.
-        return _mkldnn_conv_relu_available() and (x.dtype != th.bfloat16 or _cpu_has_fast_bf16())
+        return _mkldnn_conv_relu_available() and (x.dtype != th.bfloat16 or cpu_has_native_bf16())
 
     def feature_map(self, observations: th.Tensor, n_layers: int | None = None) -> th.Tensor:
         """The last convolution's activations (B, C', H', W') in the compute dtype.

@@ -18,7 +18,9 @@ else from rl-zoo3's ``<env>/args.yml`` and the folder names. It writes into ``--
 * where :mod:`sb3_dsr.experiments.evidence` has written them (``probe.json`` in a run's folder,
   ``tsne/*.json`` and ``.png``): the state probe and background-invariance scores per task and algorithm,
   mean and standard error over seeds, and the t-SNE figures (copied into ``--out``) with their pair distance
-  ratios.
+  ratios;
+* where the runs ran: runs per CPU, device, encoder precision, torch version and code revision, from the
+  machine record of each segment of the run files (:mod:`sb3_dsr.common.provenance`).
 
 Evaluations are those rl-zoo3 made during training (sb3-dsr's YAML: every 10K frames, 10 episodes, on the
 test videos). "Best" numbers pick the best of many noisy evaluations and are optimistic; "final" is not.
@@ -70,6 +72,7 @@ class Run:
     timesteps: np.ndarray  # (n_evals,) agent steps
     returns: np.ndarray  # (n_evals, n_episodes)
     metrics: dict[str, np.ndarray] = field(default_factory=dict)  # name -> (n_evals, n_episodes)
+    machines: list[dict[str, Any]] = field(default_factory=list)  # per segment of the run: where it ran
 
     @property
     def frames(self) -> np.ndarray:
@@ -163,6 +166,9 @@ def load_run(path: Path) -> Run | None:
         timesteps=timesteps,
         returns=returns,
         metrics=metrics,
+        machines=[
+            segment["machine"] for segment in run.get("segments", []) if isinstance(segment.get("machine"), dict)
+        ],
     )
 
 
@@ -291,6 +297,39 @@ def metrics_table(runs: Sequence[Run]) -> str | None:
         ]
         final = _fmt(*mean_and_se([r.final for r in group]))
         lines.append(f"| {env} | {algo} | {len(group)} | {final} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _machine_key(machine: dict[str, Any] | None) -> tuple[str, ...]:
+    if machine is None:
+        return ("not recorded",) * 6
+    capability = str(machine.get("torch_cpu_capability", "?"))
+    return (
+        str(machine.get("cpu", "?")),
+        capability + (", native bf16" if machine.get("cpu_native_bf16") else ""),
+        str(machine.get("cuda") or machine.get("device", "?")),
+        str(machine.get("encoder_dtype") or "float32 (stock policy)"),
+        str(machine.get("torch", "?")),
+        str(machine.get("code_revision") or "not a git checkout")[:12],
+    )
+
+
+def machines_table(runs: Sequence[Run]) -> str:
+    """Where the runs ran: runs and run segments (a resumed run has several) per machine, software and encoder
+    precision; runs from before the record was kept count as not recorded."""
+    runs_per_key: dict[tuple[str, ...], set[int]] = defaultdict(set)
+    segments_per_key: dict[tuple[str, ...], int] = defaultdict(int)
+    for index, run in enumerate(runs):
+        for machine in run.machines or [None]:
+            key = _machine_key(machine)
+            runs_per_key[key].add(index)
+            segments_per_key[key] += 1
+    lines = [
+        "| CPU | torch CPU capability | device | encoder dtype | torch | code | runs | segments |",
+        "|---|---|---|---|---|---|---:|---:|",
+    ]
+    for key in sorted(runs_per_key):
+        lines.append("| " + " | ".join(key) + f" | {len(runs_per_key[key])} | {segments_per_key[key]} |")
     return "\n".join(lines)
 
 
@@ -558,6 +597,14 @@ def write_report(roots: Sequence[str | Path], out_dir: str | Path, reps: int = 5
         *[f"![{p.stem}]({p.name})" for p in pictures[:1]],
         "",
         "Per task: " + ", ".join(f"[{p.stem.replace('curve_', '')}]({p.name})" for p in pictures[1:]),
+        "",
+        "## Where the runs ran",
+        "",
+        'From each run file\'s segments (a resumed run has one per start): `precision="auto"` runs the '
+        "encoder in bf16 on CPUs with native bf16 and in fp32 elsewhere, so runs of one specification on "
+        "different machines compute differently.",
+        "",
+        machines_table(runs),
         "",
     ]
     path = out / "report.md"

@@ -46,6 +46,7 @@ from typing import Any, ClassVar
 import rl_zoo3.exp_manager as zoo_exp_manager
 from rl_zoo3.exp_manager import ExperimentManager
 
+from sb3_dsr.common.provenance import machine_record
 from sb3_dsr.zoo.registration import (
     ALGORITHMS,
     hyperparams_file,
@@ -272,7 +273,7 @@ class DSRExperimentManager(ExperimentManager):
             run = prepare_for_resume(resume)
             print(f"Resuming {resume.run_dir} from its checkpoint at {resume.checkpoint.num_timesteps} timesteps")
         result = super().setup_experiment()
-        self._record_run(run)
+        self._record_run(run, None if result is None else result[0])
         if result is not None and self.continue_training:
             model = result[0]
             if resume is not None:
@@ -322,8 +323,9 @@ class DSRExperimentManager(ExperimentManager):
                 seconds=time.time() - self.sb3_dsr.started,
             )
 
-    def _record_run(self, run: dict[str, Any] | None) -> None:
-        """Write the run file: the command (to resume), the env kwargs actually used, the segments."""
+    def _record_run(self, run: dict[str, Any] | None, model: Any = None) -> None:
+        """Write the run file: the command (to resume), the env kwargs actually used, the segments, and for the
+        segment starting now the machine, versions, code revision and encoder precision it runs with."""
         assert self.sb3_dsr is not None
         launch = self.sb3_dsr.launch
         if run is None:
@@ -346,6 +348,7 @@ class DSRExperimentManager(ExperimentManager):
             eval_env_kwargs=_plain(self.eval_env_kwargs),
             config=str(self.config),
         )
+        run["segments"][-1]["machine"] = machine_record(model)
         run.pop("format", None)
         write_run_file(self.save_path, run)
 
