@@ -24,7 +24,7 @@ from sb3_dsr.analysis.tsne import load_latents, pair_distance_ratio
 from sb3_dsr.common import provenance
 from sb3_dsr.drq.policies import resolve_autocast_dtype
 from sb3_dsr.experiments import evidence, report, runner
-from sb3_dsr.experiments.grids import RunSpec, grid
+from sb3_dsr.experiments.grids import RunSpec, grid, select
 from sb3_dsr.zoo.callbacks import CHECKPOINT_MANIFEST, ResumableCheckpointCallback, latest_checkpoint
 
 th.set_num_threads(1)
@@ -307,6 +307,30 @@ def test_evidence_dry_run_lists_waiting_steps_and_refuses_an_unknown_grid(tmp_pa
     assert not (tmp_path / "results").exists()  # a dry run writes nothing
     assert evidence.main(["nosuchgrid", *args]) == 2
     assert "Unknown grid 'nosuchgrid'" in capsys.readouterr().err
+
+
+def test_runs_are_selected_by_algorithm_task_and_seed_and_a_name_not_in_the_grid_is_an_error(tmp_path, capsys):
+    mini = grid("mini")
+    walker = select(mini, algos=["drq"], envs=["walker-stand"], seeds=[1, 2])
+    assert [(s.algo, s.env, s.seed) for s in walker] == [("drq", "DistractingDMC-walker-stand-v0", 1),
+                                                          ("drq", "DistractingDMC-walker-stand-v0", 2)]  # fmt: skip
+    assert select(mini, envs=["DistractingDMC-reacher-easy-v0"]) == [s for s in mini if "reacher" in s.env]
+    assert select(mini) == mini
+    for kwargs, named in (({"algos": ["dqr"]}, "--algos dqr"), ({"envs": ["walker-walk"]}, "walker-walk"),
+                          ({"seeds": [7]}, "--seeds 7")):  # fmt: skip
+        with pytest.raises(ValueError, match=named):
+            select(mini, **kwargs)
+    args = ["--root", str(tmp_path / "logs"), "--results", str(tmp_path / "results"), "--dry-run"]
+    assert runner.main(["mini", "--envs", "walker-stand", "--seeds", "0", *args]) == 0
+    rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| drq")]
+    assert sorted(rows) == sorted(
+        f"| {a}/DistractingDMC-walker-stand-v0/seed_0 | 12500 | new |  |" for a in ("drq", "drq_dsr")
+    )
+    with pytest.raises(SystemExit):
+        runner.main(["mini", "--envs", "cheetah-run", *args])
+    assert "--envs DistractingDMC-cheetah-run-v0: not in this grid" in capsys.readouterr().err
+    assert evidence.main(["mini", "--algos", "curl", *args]) == 2
+    assert "--algos curl: not in this grid; it has drq, drq_dsr" in capsys.readouterr().err
 
 
 @pytest.mark.slow

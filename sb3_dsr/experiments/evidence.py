@@ -35,7 +35,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from sb3_dsr.experiments.grids import ALGOS, RunSpec, grid
+from sb3_dsr.experiments.grids import ALGOS, RunSpec, grid, select
 from sb3_dsr.experiments.runner import results_dir, run_dir, run_status
 
 __all__ = [
@@ -238,6 +238,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--root", default=None, help="log root of the grid (default: logs/<grid>)")
     parser.add_argument("--results", default=None, help="results tree of the grid (default: results/<grid>)")
     parser.add_argument("--algos", nargs="+", default=None, help="only these algorithms")
+    parser.add_argument("--envs", nargs="+", default=None, help="only these envs (IDs or tasks: walker-stand)")
     parser.add_argument("--seeds", nargs="+", type=int, default=None, help="only these seeds")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--dry-run", action="store_true", help="list the steps and their state, do nothing")
@@ -246,14 +247,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--states", type=int, default=None, help="t-SNE: states per run (default: the t-SNE's)")
     args = parser.parse_args(argv)
     try:
-        specs = grid(args.grid)
-    except ValueError as error:  # an unknown grid
+        specs = select(grid(args.grid), args.algos, args.envs, args.seeds)
+    except ValueError as error:  # an unknown grid, or a filter that names nothing in it
         print(f"error: {error}", file=sys.stderr)
         return 2
-    if args.algos:
-        specs = [s for s in specs if s.algo in args.algos]
-    if args.seeds is not None:
-        specs = [s for s in specs if s.seed in args.seeds]
     root = args.root or os.path.join("logs", args.grid)
     results = args.results or os.path.join("results", args.grid)
     if args.dry_run:

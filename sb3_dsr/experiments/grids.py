@@ -17,10 +17,11 @@ More algorithms join the grids by being added to :data:`ALGOS` once they have a 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-__all__ = ["ALGOS", "DMC_ACTION_REPEAT", "GRIDS", "TABLE1_TASKS", "RunSpec", "grid"]
+__all__ = ["ALGOS", "DMC_ACTION_REPEAT", "GRIDS", "TABLE1_TASKS", "RunSpec", "grid", "select"]
 
 #: The algorithms compared (the paper's CURL and PAD join when they exist).
 ALGOS = ("drq", "drq_dsr", "curl", "pad")
@@ -148,3 +149,31 @@ def grid(name: str) -> list[RunSpec]:
     if name not in GRIDS:
         raise ValueError(f"Unknown grid {name!r}: choose one of {sorted(GRIDS)}.")
     return GRIDS[name]()
+
+
+def select(
+    specs: Sequence[RunSpec],
+    algos: Sequence[str] | None = None,
+    envs: Sequence[str] | None = None,
+    seeds: Sequence[int] | None = None,
+) -> list[RunSpec]:
+    """The runs of ``specs`` with one of ``algos``, ``envs`` and ``seeds`` (None: any). An env is a Gymnasium ID
+    or a DistractingDMC task name (``walker-stand``). A value that no run of ``specs`` has raises ValueError
+    naming the values there are, so that a typo does not select nothing in silence."""
+    wanted_envs = None if envs is None else [env if env in {s.env for s in specs} else dmc_env(env) for env in envs]
+    for flag, given, there in (
+        ("--algos", algos, {s.algo for s in specs}),
+        ("--envs", wanted_envs, {s.env for s in specs}),
+        ("--seeds", seeds, {s.seed for s in specs}),
+    ):
+        unknown = [value for value in given or () if value not in there]
+        if unknown:
+            names = ", ".join(str(v) for v in unknown)
+            raise ValueError(f"{flag} {names}: not in this grid; it has {', '.join(map(str, sorted(there)))}")
+    return [
+        spec
+        for spec in specs
+        if (algos is None or spec.algo in algos)
+        and (wanted_envs is None or spec.env in wanted_envs)
+        and (seeds is None or spec.seed in seeds)
+    ]

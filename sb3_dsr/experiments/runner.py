@@ -48,7 +48,7 @@ from pathlib import Path
 from typing import Any
 
 from sb3_dsr.common.atomic import copy_atomic, write_json_atomic
-from sb3_dsr.experiments.grids import GRIDS, RunSpec, grid
+from sb3_dsr.experiments.grids import GRIDS, RunSpec, grid, select
 
 __all__ = [
     "DONE_FILE",
@@ -454,6 +454,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="run on Ray: 'auto', 'local' (a private instance) or an address (default: $RAY_ADDRESS)")  # fmt: skip
     parser.add_argument("--local", action="store_true", help="run locally even if $RAY_ADDRESS is set")
     parser.add_argument("--algos", nargs="+", default=None, help="only these algorithms")
+    parser.add_argument("--envs", nargs="+", default=None, help="only these envs (IDs or tasks: walker-stand)")
     parser.add_argument("--seeds", nargs="+", type=int, default=None, help="only these seeds")
     parser.add_argument("--n-timesteps", type=int, default=None, help="override every run's agent steps")
     parser.add_argument("--dry-run", action="store_true", help="print the runs and their state, run nothing")
@@ -466,11 +467,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.gpus_per_run < 0:
         parser.error(f"--gpus-per-run {args.gpus_per_run}: give a share of a GPU (0.25) or a count (1), not < 0")
 
-    specs = grid(args.grid)
-    if args.algos:
-        specs = [s for s in specs if s.algo in args.algos]
-    if args.seeds is not None:
-        specs = [s for s in specs if s.seed in args.seeds]
+    try:
+        specs = select(grid(args.grid), args.algos, args.envs, args.seeds)
+    except ValueError as error:
+        parser.error(str(error))
     if args.n_timesteps is not None:
         specs = [
             RunSpec(s.algo, s.env, s.seed, args.n_timesteps, min(s.save_freq, args.n_timesteps), s.args) for s in specs
