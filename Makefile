@@ -12,7 +12,7 @@ SEED ?= 0
 LOGDIR ?= logs
 THREADS ?= 1
 
-.PHONY: install test test-fast test-zoo-oldest footage video-table davis driving-reference lint format train bench-train bench-speed bench-memory bench-zoo-hook bench-envs obs-grid driving-strip bench-dmc bench-driving bench-mini bench-smoke collect evidence report clean
+.PHONY: install test test-fast test-zoo-oldest footage video-table davis driving-reference lint format train bench-train bench-speed bench-memory bench-zoo-hook bench-envs obs-grid driving-strip bench-dmc bench-driving bench-mini bench-smoke collect evidence report report-docs clean
 
 # An editable install cannot carry the rl-zoo3 start-up hook (sb3_dsr_zoo.pth): install-hook writes it.
 $(STAMP): setup.cfg setup.py constraints.txt
@@ -117,6 +117,10 @@ REPORT_IN ?= $(RESULTS)/$(GRID)
 REPORT_OUT ?= reports/$(GRID)
 report: $(STAMP)
 	$(PYTHON) -m sb3_dsr.experiments.report $(REPORT_IN) --out $(REPORT_OUT)
+# The committed report of GRID (docs/results/GRID/: report.md and its PNGs) from the committed results/GRID; run it
+# after committing a run. tests/test_docs.py checks that the committed report.md is what this makes.
+report-docs: $(STAMP)
+	$(PYTHON) -m sb3_dsr.experiments.report results/$(GRID) --out docs/results/$(GRID)
 
 # Gradient steps/s at batch 256 (stock SAC, DrQ variants, DrQDSR), then replay memory per transition.
 bench-speed: $(STAMP)

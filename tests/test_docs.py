@@ -8,7 +8,13 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+PAGES = [
+    ROOT / "README.md",
+    *sorted((ROOT / "docs").glob("*.md")),
+    *sorted((ROOT / "docs").glob("results/*/report.md")),
+]
+#: The grids whose committed report (``make report-docs GRID=...``) sits in docs/results/<grid>/.
+REPORTED_GRIDS = sorted(p.parent.name for p in (ROOT / "docs").glob("results/*/report.md"))
 LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)(?:\s+\"[^\"]*\")?\)")
 # `path/to/file.ext` or `dir/` in backticks, starting with a top-level folder of this repository.
 TOP_LEVEL = ("sb3_dsr", "envs", "tests", "benchmarks", "hyperparams", "docs", "results", ".ci")
@@ -39,3 +45,17 @@ def test_every_relative_link_and_repository_path_exists(page: Path) -> None:
 def test_readme_is_a_landing_page() -> None:
     assert (ROOT / "README.md").stat().st_size < 12_000
     assert all(page.stat().st_size > 0 for page in PAGES)
+
+
+@pytest.mark.parametrize("grid", REPORTED_GRIDS)
+def test_committed_report_is_what_make_report_docs_makes_from_the_committed_results(grid, tmp_path, monkeypatch):
+    from sb3_dsr.experiments import report
+
+    monkeypatch.chdir(ROOT)  # the report names its input as the Makefile gives it: results/<grid>
+    made = report.write_report([f"results/{grid}"], tmp_path)
+    committed = ROOT / "docs" / "results" / grid
+    assert made.read_text() == (committed / "report.md").read_text(), (
+        f"docs/results/{grid}/report.md is not what results/{grid} gives now: run `make report-docs GRID={grid}`"
+    )
+    pictures = sorted(p.name for p in tmp_path.glob("*.png"))
+    assert pictures == sorted(p.name for p in committed.glob("*.png")), f"run `make report-docs GRID={grid}`"
