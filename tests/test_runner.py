@@ -109,6 +109,9 @@ def test_killed_run_resumes_to_the_same_end_as_an_uninterrupted_one(grid_runs):
         before = grid_runs["evaluations_at_kill"]
         kept = before["timesteps"] <= checkpoint
         np.testing.assert_array_equal(b["results"][: kept.sum()], before["results"][kept])  # history continued
+        # One spec, one seed, one thread: the uninterrupted run made the very evaluations the killed one had made
+        # by then (runs are reproducible on one machine, which is what lets a lost run be made again exactly).
+        np.testing.assert_array_equal(a["results"][: kept.sum()], before["results"][kept])
     run = json.loads((killed_dir / "sb3_dsr_run.json").read_text())
     assert [segment["start"] for segment in run["segments"]] == [0, checkpoint]
     # Each segment says where it ran: this machine, these versions, the encoder precision "auto" chose here.
