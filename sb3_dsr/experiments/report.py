@@ -472,12 +472,20 @@ def curve(group: Sequence[Run]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.
     return frames, mean, se, count
 
 
+def _frames_label(value: float, _position: int) -> str:
+    """Tick labels of a frame axis: 50K, 1.5M (full numbers overlap at the paper's 500K)."""
+    if abs(value) >= 1e6:
+        return f"{value / 1e6:g}M"
+    return f"{value / 1e3:g}K" if abs(value) >= 1e3 else f"{value:g}"
+
+
 def plot_curves(runs: Sequence[Run], out_dir: Path) -> list[Path]:
     """``learning_curves.png`` (all tasks) and ``curve_<env>.png`` per task; returns the files written."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FuncFormatter
 
     groups = _groups(runs)
     envs = sorted({env for env, _ in groups})
@@ -491,10 +499,13 @@ def plot_curves(runs: Sequence[Run], out_dir: Path) -> list[Path]:
             if not group:
                 continue
             frames, mean, se, _ = curve(group)
+            for run in group:  # each seed, faint: with 3 seeds the spread is part of the answer
+                axis.plot(run.frames, run.mean_returns, color=colours[algo], alpha=0.25, linewidth=0.8)
             label = f"{algo} ({len(group)} seed{'s' if len(group) > 1 else ''})"
             axis.plot(frames, mean, color=colours[algo], label=label, marker="o", markersize=3)
             axis.fill_between(frames, mean - se, mean + se, color=colours[algo], alpha=0.2)
         axis.set_title(env.replace("DistractingDMC-", "").replace("-v0", ""))
+        axis.xaxis.set_major_formatter(FuncFormatter(_frames_label))
         axis.set_xlabel("environment frames (agent steps x action repeat)")
         axis.set_ylabel("evaluation return")
         axis.grid(alpha=0.3)
@@ -516,7 +527,7 @@ def plot_curves(runs: Sequence[Run], out_dir: Path) -> list[Path]:
         draw(axis, env)
     for axis in list(axes.flat)[len(envs) :]:
         axis.set_visible(False)
-    figure.suptitle("Evaluation on unseen distractions: mean ± s.e. over seeds")
+    figure.suptitle("Evaluation on unseen distractions\nmean ± s.e. over seeds; faint lines: each seed", fontsize=10)
     figure.tight_layout()
     path = out_dir / "learning_curves.png"
     with atomic_path(path, ".png") as tmp:
