@@ -47,6 +47,7 @@ from sb3_dsr.analysis.tsne import (
     tsne_from_latents,
 )
 from sb3_dsr.analysis.tsne import main as tsne_main
+from sb3_dsr.drq.policies import resolve_autocast_dtype
 
 th.set_num_threads(1)
 ENV_ID = "DistractingDMC-reacher-easy-v0"
@@ -394,6 +395,8 @@ def test_probe_cli_on_a_trained_run(zoo_run, tmp_path, capsys):
         shares = result["invariance"][encoder]
         assert set(shares) == {"test_videos", "train_videos"} and all(0.0 <= s <= 1.0 for s in shares.values())
     assert result["videos"]["train"] != result["videos"]["test"]
+    expected_dtype = str(resolve_autocast_dtype("auto", th.device("cpu")) or th.float32).removeprefix("torch.")
+    assert result["machine"]["encoder_dtype"] == expected_dtype and result["machine"]["device"] == "cpu"
 
 
 @pytest.mark.slow  # trains a run (the zoo_run fixture)
@@ -426,6 +429,8 @@ def test_saved_latents_make_the_figure_without_the_models(envs_by_split, tmp_pat
         entry = run_latents(tmp_path / f"{label}.zip", ENV_ID, label=label, **kwargs)
         assert entry["z_train"].shape == entry["z_test"].shape == (16, 8) and entry["colours"].shape == (32,)
         assert entry["class"] == cls.__name__ and sum(entry["sources"].values()) == 16
+        expected_dtype = str(resolve_autocast_dtype("auto", th.device("cpu")) or th.float32).removeprefix("torch.")
+        assert entry["machine"]["encoder_dtype"] == expected_dtype  # the latents say how they were computed
         loaded = load_latents(save_latents(entry, tmp_path / f"{label}_latents.npz"))
         assert {k: v for k, v in loaded.items() if not isinstance(v, np.ndarray)} == {
             k: v for k, v in entry.items() if not isinstance(v, np.ndarray)

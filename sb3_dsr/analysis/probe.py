@@ -60,6 +60,7 @@ from sb3_dsr.analysis.runs import (
     resolve_model,
 )
 from sb3_dsr.common.atomic import atomic_path
+from sb3_dsr.common.provenance import machine_record
 
 __all__ = [
     "EPISODES",
@@ -277,6 +278,7 @@ def run_probe(
         "probe": probes,
         "invariance": invariance,
         "seconds": time.perf_counter() - start,
+        "machine": machine_record(model),
     }
 
 

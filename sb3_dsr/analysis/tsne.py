@@ -46,6 +46,7 @@ from sb3_dsr.analysis.runs import (
     resolve_model,
 )
 from sb3_dsr.common.atomic import atomic_path, write_text_atomic
+from sb3_dsr.common.provenance import machine_record
 
 __all__ = [
     "PAIRS_DRAWN",
@@ -385,6 +386,7 @@ def run_latents(
         colour=colour,
         seed=seed,
         sources={str(k): int(v) for k, v in zip(sources, counts, strict=True)},
+        machine=machine_record(model),  # the encoder's dtype on this machine decides the latents' rounding
     )
     return entry
 
