@@ -115,6 +115,28 @@ def test_machines_table_counts_runs_and_segments_per_machine_and_precision(tmp_p
     ])  # fmt: skip
 
 
+def test_comparison_applies_the_protocols_rule_against_numpy(logs, tmp_path):
+    root, truth = logs
+    rows = report.comparison_table(report.find_runs([root])).splitlines()[2:]
+    assert len(rows) == 4  # two tasks x {final, best}, drq_dsr against drq
+    for env in (REACHER, WALKER):
+        for which, pick in (("final", lambda r: r[-1].mean()), ("best", lambda r: r.mean(axis=1).max())):
+            values = {a: np.array([pick(truth[(env, a, s)]) for s in range(3)]) for a in ("drq", "drq_dsr")}
+            difference = values["drq_dsr"].mean() - values["drq"].mean()
+            threshold = 2 * max(v.std(ddof=1) / np.sqrt(3) for v in values.values())
+            verdict = "no detected difference" if abs(difference) <= threshold else (
+                "drq_dsr better" if difference > 0 else "drq better")  # fmt: skip
+            expected = f"| {env} | drq_dsr | 3 vs 3 | {which} | {difference:+.1f} | {threshold:.1f} | {verdict} |"
+            assert expected in rows
+    # One seed on a side: no comparison is made.
+    folder = tmp_path / "one" / "drq_dsr" / REACHER / "seed_0"
+    folder.mkdir(parents=True)
+    np.savez(folder / "evaluations.npz", timesteps=[2500], results=[[900.0]], ep_lengths=[[1]])
+    (folder / "sb3_dsr_run.json").write_text(json.dumps({"algo": "drq_dsr", "env": REACHER, "seed": 0}))
+    single = report.find_runs([tmp_path / "one"]) + [r for r in report.find_runs([root]) if r.algo == "drq"]
+    assert report.comparison_table(single) is None
+
+
 def test_task_table_best_and_final_against_numpy(logs):
     root, truth = logs
     table = report.task_table(report.find_runs([root]))

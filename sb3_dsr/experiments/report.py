@@ -281,6 +281,37 @@ def task_table(runs: Sequence[Run]) -> str:
     return "\n".join(lines)
 
 
+#: The baseline each algorithm is compared with in :func:`comparison_table`.
+BASELINE_ALGO = "drq"
+
+
+def comparison_table(runs: Sequence[Run], baseline: str = BASELINE_ALGO) -> str | None:
+    """Markdown: per task, each algorithm against ``baseline`` by the rule the mini grid's protocol fixed before
+    its runs: a difference of mean returns over seeds counts only if it exceeds twice the larger of the two
+    standard errors; anything smaller is no detected difference. Needs at least 2 seeds on both sides."""
+    groups = _groups(runs)
+    lines = [
+        f"| task | algorithm | seeds vs {baseline} | which | difference of means | 2 x larger s.e. | verdict |",
+        "|---|---|---|---|---:|---:|---|",
+    ]
+    for (env, algo), group in groups.items():
+        reference = groups.get((env, baseline))
+        if algo == baseline or reference is None or len(group) < 2 or len(reference) < 2:
+            continue
+        for which in ("final", "best"):
+            (mean, se), (ref_mean, ref_se) = (mean_and_se([getattr(r, which) for r in g]) for g in (group, reference))
+            difference, threshold = mean - ref_mean, 2 * max(se, ref_se)
+            if abs(difference) <= threshold:
+                verdict = "no detected difference"
+            else:
+                verdict = f"{algo if difference > 0 else baseline} better"
+            lines.append(
+                f"| {env} | {algo} | {len(group)} vs {len(reference)} | {which} | {difference:+.1f} | "
+                f"{threshold:.1f} | {verdict} |"
+            )
+    return "\n".join(lines) if len(lines) > 2 else None
+
+
 def metrics_table(runs: Sequence[Run]) -> str | None:
     """Markdown: per-episode metrics (e.g. Table 2's) at the final evaluation, mean ± s.e. over seeds."""
     with_metrics = [run for run in runs if run.metrics]
@@ -563,6 +594,18 @@ def write_report(roots: Sequence[str | Path], out_dir: str | Path, reps: int = 5
         task_table(runs),
         "",
     ]
+    comparison = comparison_table(runs)
+    if comparison:
+        parts += [
+            f"## Against {BASELINE_ALGO}",
+            "",
+            "A difference of mean returns over seeds counts only where it exceeds twice the larger of the two "
+            "standard errors (the rule the mini grid's protocol fixed before its runs); *final* is the protocol's "
+            "primary number.",
+            "",
+            comparison,
+            "",
+        ]
     metrics = metrics_table(runs)
     if metrics:
         parts += ["## Per-episode metrics at the final evaluation", "", metrics, ""]
