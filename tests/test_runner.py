@@ -243,8 +243,13 @@ def test_evidence_step_probes_each_finished_run_once_and_sets_the_algorithms_sid
         tsne_name: "waiting",
     }
 
-    # The runner's evidence step: each run's probe and latents right after it, the t-SNE once both are in.
-    outcomes = runner.run_grid(specs, root, results=results, evidence={"probe": TINY_PROBE, "tsne": TINY_TSNE})
+    # One runner per algorithm, as on a 2-core machine: each run's probe and latents right after it, and the t-SNE
+    # drawn by whichever runner brings in the last latents of the pair (it pairs across the whole grid).
+    tiny = {"probe": TINY_PROBE, "tsne": TINY_TSNE}
+    outcomes = [
+        *runner.run_grid([SPEC], root, results=results, evidence=tiny, evidence_specs=specs),
+        *runner.run_grid([DRQ_SPEC], root, results=results, evidence=tiny, evidence_specs=specs),
+    ]
     assert [(o.action, o.error) for o in outcomes] == [("collected", None), ("started", None)]
     assert outcomes[0].evidence == f"evidence: probe {SPEC.name}; latents {SPEC.name}"
     assert outcomes[1].evidence == f"evidence: probe {DRQ_SPEC.name}; latents {DRQ_SPEC.name}; {tsne_name}"

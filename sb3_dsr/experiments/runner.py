@@ -360,6 +360,7 @@ def run_grid(
     device: str | None = None,
     gpus_per_run: float = 0.0,
     evidence: dict[str, dict[str, Any]] | None = None,
+    evidence_specs: Iterable[RunSpec] | None = None,
 ) -> list[RunResult]:
     """Run every spec (skipping finished ones, resuming interrupted ones); failures are returned, not raised.
 
@@ -379,12 +380,15 @@ def run_grid(
         seed are all in) their t-SNE, into the results tree (:mod:`sb3_dsr.experiments.evidence`):
         ``{"probe": {...}, "tsne": {...}}`` are the tools' arguments (``{}``: their defaults); ``None``: no
         evidence step
+    :param evidence_specs: the runs a finished run's t-SNE may pair it with (default: ``specs``); give the whole
+        grid when ``specs`` is part of it (one runner per algorithm), so that whichever runner brings in the last
+        latents of a task and seed draws their figure
     """
     specs = list(specs)
     root = str(Path(root).resolve())
     results = None if results is None else str(Path(results).resolve())
     _check_unique(specs, root)
-    after = None if evidence is None else (tuple(specs), evidence)
+    after = None if evidence is None else (tuple(specs if evidence_specs is None else evidence_specs), evidence)
     if ray_address is None:
 
         def one(spec: RunSpec) -> RunResult:
@@ -467,14 +471,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.gpus_per_run < 0:
         parser.error(f"--gpus-per-run {args.gpus_per_run}: give a share of a GPU (0.25) or a count (1), not < 0")
 
+    whole_grid = grid(args.grid)
+    if args.n_timesteps is not None:
+        whole_grid = [
+            RunSpec(s.algo, s.env, s.seed, args.n_timesteps, min(s.save_freq, args.n_timesteps), s.args)
+            for s in whole_grid
+        ]
     try:
-        specs = select(grid(args.grid), args.algos, args.envs, args.seeds)
+        specs = select(whole_grid, args.algos, args.envs, args.seeds)
     except ValueError as error:
         parser.error(str(error))
-    if args.n_timesteps is not None:
-        specs = [
-            RunSpec(s.algo, s.env, s.seed, args.n_timesteps, min(s.save_freq, args.n_timesteps), s.args) for s in specs
-        ]
     root = args.root or os.path.join("logs", args.grid)
     results = None if args.no_results else (args.results or os.path.join("results", args.grid))
     if args.dry_run or args.collect_only:
@@ -493,7 +499,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     outcomes = run_grid(
         specs, root, jobs=args.jobs, threads=args.threads, ray_address=address,
         keep_replay_buffers=args.keep_replay_buffers, results=results, device=args.device,
-        gpus_per_run=args.gpus_per_run, evidence=None if args.no_evidence else {},
+        gpus_per_run=args.gpus_per_run, evidence=None if args.no_evidence else {}, evidence_specs=whole_grid,
     )  # fmt: skip
     rows = [
         [r.spec.name, r.action, "" if r.num_timesteps is None else str(r.num_timesteps), f"{r.seconds / 60:.1f}"]
