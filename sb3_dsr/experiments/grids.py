@@ -160,11 +160,12 @@ def select(
     """The runs of ``specs`` with one of ``algos``, ``envs`` and ``seeds`` (None: any). An env is a Gymnasium ID
     or a DistractingDMC task name (``walker-stand``). A value that no run of ``specs`` has raises ValueError
     naming the values there are, so that a typo does not select nothing in silence."""
-    wanted_envs = None if envs is None else [env if env in {s.env for s in specs} else dmc_env(env) for env in envs]
+    grid_algos, grid_envs, grid_seeds = {s.algo for s in specs}, {s.env for s in specs}, {s.seed for s in specs}
+    wanted_envs = None if envs is None else [env if env in grid_envs else dmc_env(env) for env in envs]
     for flag, given, there in (
-        ("--algos", algos, {s.algo for s in specs}),
-        ("--envs", wanted_envs, {s.env for s in specs}),
-        ("--seeds", seeds, {s.seed for s in specs}),
+        ("--algos", algos, grid_algos),
+        ("--envs", wanted_envs, grid_envs),
+        ("--seeds", seeds, grid_seeds),
     ):
         unknown = [value for value in given or () if value not in there]
         if unknown:
