@@ -313,6 +313,11 @@ def test_evidence_dry_run_lists_waiting_steps_and_refuses_an_unknown_grid(tmp_pa
     assert len(per_run) == 8 and all(line.startswith("waiting") and "not finished (new)" in line for line in per_run)
     assert all("waits for the latents of drq, drq_dsr" in line for line in out if "tsne" in line)
     assert not (tmp_path / "results").exists()  # a dry run writes nothing
+    # One algorithm's steps: its probes and latents only, but its t-SNE figures still pair it with the other.
+    assert evidence.main(["smoke", "--algos", "drq_dsr", *args]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert len(out) == 2 * 2 + 2 and all("drq/" not in line for line in out if "tsne" not in line)
+    assert all("waits for the latents of drq, drq_dsr" in line for line in out if "tsne" in line)
     assert evidence.main(["nosuchgrid", *args]) == 2
     assert "Unknown grid 'nosuchgrid'" in capsys.readouterr().err
 

@@ -105,9 +105,19 @@ def _model_here(root: str | os.PathLike, spec: RunSpec, results: str | os.PathLi
     return False, f"not finished ({status})"
 
 
-def plan_evidence(specs: Sequence[RunSpec], root: str | os.PathLike, results: str | os.PathLike) -> list[EvidenceStep]:
+def plan_evidence(
+    specs: Sequence[RunSpec],
+    root: str | os.PathLike,
+    results: str | os.PathLike,
+    pair_with: Sequence[RunSpec] | None = None,
+) -> list[EvidenceStep]:
     """Every probe, latents file and t-SNE figure of the DistractingDMC runs in ``specs``, with its state, in
-    the order they can be done (a figure after the latents it is drawn from)."""
+    the order they can be done (a figure after the latents it is drawn from).
+
+    :param pair_with: the runs a t-SNE figure of a task and seed in ``specs`` sets side by side (default:
+        ``specs``); give the whole grid when ``specs`` is part of it (``--algos``), so that the figure still
+        compares the algorithms. Runs only in ``pair_with`` are not probed: their latents must be in ``results``.
+    """
     dmc = [spec for spec in specs if spec.env.startswith(_DMC_PREFIX)]
     steps = []
     latents_coming = {}  # spec -> whether its latents file is there or can be made here
@@ -119,9 +129,12 @@ def plan_evidence(specs: Sequence[RunSpec], root: str | os.PathLike, results: st
             else:
                 steps.append(EvidenceStep(kind, (spec,), "todo" if here else "waiting", why))
         latents_coming[spec] = here or latents_path(results, spec).is_file()
+    wanted = {(spec.env, spec.seed) for spec in dmc}
     by_task_seed: dict[tuple[str, int], list[RunSpec]] = defaultdict(list)
-    for spec in dmc:
-        by_task_seed[(spec.env, spec.seed)].append(spec)
+    for spec in dmc if pair_with is None else pair_with:
+        if (spec.env, spec.seed) in wanted:
+            by_task_seed[(spec.env, spec.seed)].append(spec)
+            latents_coming.setdefault(spec, latents_path(results, spec).is_file())
     order = {algo: i for i, algo in enumerate(ALGOS)}
     for (env, seed), group in by_task_seed.items():
         if len({spec.algo for spec in group}) < 2:
@@ -163,10 +176,12 @@ def run_evidence(
     probe_kwargs: dict[str, Any] | None = None,
     tsne_kwargs: dict[str, Any] | None = None,
     log: Any = print,
+    pair_with: Sequence[RunSpec] | None = None,
 ) -> list[EvidenceStep]:
     """Do every step of :func:`plan_evidence` that can be done; return the plan as it was before.
 
     :param specs: the grid's runs (others than DistractingDMC ones are ignored)
+    :param pair_with: see :func:`plan_evidence`
     :param root: the grid's log root (where the models are)
     :param results: the results tree (outputs are written there; what is there is skipped)
     :param probe_kwargs: arguments of :func:`sb3_dsr.analysis.probe.run_probe` (default: its defaults)
@@ -177,7 +192,7 @@ def run_evidence(
     from sb3_dsr.analysis.probe import run_probe, write_outputs
     from sb3_dsr.analysis.tsne import load_latents, run_latents, save_latents, tsne_from_latents, write_tsne_outputs
 
-    plan = plan_evidence(specs, root, results)
+    plan = plan_evidence(specs, root, results, pair_with)
     for step in plan:
         if step.state != "todo":
             continue
@@ -247,14 +262,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--states", type=int, default=None, help="t-SNE: states per run (default: the t-SNE's)")
     args = parser.parse_args(argv)
     try:
-        specs = select(grid(args.grid), args.algos, args.envs, args.seeds)
+        whole_grid = grid(args.grid)
+        specs = select(whole_grid, args.algos, args.envs, args.seeds)
     except ValueError as error:  # an unknown grid, or a filter that names nothing in it
         print(f"error: {error}", file=sys.stderr)
         return 2
     root = args.root or os.path.join("logs", args.grid)
     results = args.results or os.path.join("results", args.grid)
     if args.dry_run:
-        for step in plan_evidence(specs, root, results):
+        for step in plan_evidence(specs, root, results, whole_grid):
             print(f"{step.state:8} {step.name}" + (f": {step.why}" if step.why else ""))
         return 0
     import torch as th
@@ -262,7 +278,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     th.set_num_threads(args.threads)
     probe_kwargs = {k: v for k, v in (("episodes", args.episodes), ("max_steps", args.max_steps)) if v is not None}
     tsne_kwargs = {k: v for k, v in (("n_states", args.states), ("max_steps", args.max_steps)) if v is not None}
-    plan = run_evidence(specs, root, results, probe_kwargs, tsne_kwargs)
+    plan = run_evidence(specs, root, results, probe_kwargs, tsne_kwargs, pair_with=whole_grid)
     waiting = [step for step in plan if step.state == "waiting"]
     for step in waiting:
         print(f"left for later: {step.name}: {step.why}")
