@@ -177,6 +177,40 @@ def test_iqm_and_its_bootstrap_interval_match_a_plain_stratified_bootstrap(logs)
     assert report.stratified_bootstrap(constant, reps=100, seed=0) == (0.5, 0.5)
 
 
+def test_the_aggregate_counts_every_algorithm_on_the_same_tasks_and_seeds_of_a_grid_in_progress(logs):
+    root, truth = logs
+    runs = report.find_runs([root])
+
+    def keep(drop):  # the runs of the fixture less those (algo, env, seed) in drop
+        return [r for r in runs if (r.algo, r.env, r.seed) not in drop]
+
+    def by_algo(subset):
+        return {algo: [r for r in subset if r.algo == algo] for algo in sorted({r.algo for r in subset})}
+
+    # DrQDSR has one walker seed: reacher x 3 (3 task-runs) beats both tasks x 1 (2).
+    one_walker = keep({("drq_dsr", WALKER, 1), ("drq_dsr", WALKER, 2)})
+    assert report.common_tasks(by_algo(one_walker)) == ([REACHER], 3)
+    table, _ = report.aggregate_table(one_walker, reps=2_000)
+    final = np.array([truth[(REACHER, "drq", seed)].mean(axis=1)[-1] / 1000 for seed in range(3)])
+    row = next(line for line in table.splitlines() if line.startswith("| DistractingDMC | drq |"))
+    assert "| 1 x 3 |" in row and f"| {trim_mean(final, 0.25):.3f} [" in row  # DrQ's walker runs do not count
+    assert f"{WALKER} (drq: 3 runs)" in table and f"{WALKER} (drq_dsr: 1 run)" in table
+    # Two walker seeds: both tasks x 2 (4) beats reacher x 3; DrQ's seed 2 on both tasks is left out.
+    two_walker = keep({("drq_dsr", WALKER, 2)})
+    assert report.common_tasks(by_algo(two_walker)) == (sorted([REACHER, WALKER]), 2)
+    table, _ = report.aggregate_table(two_walker, reps=2_000)
+    assert table.count("| 2 x 2 |") == 2
+    assert "2 more runs of drq on these tasks" in table and "1 more run of drq_dsr on these tasks" in table
+    # An algorithm alone is aggregated over what it has; algorithms with no task in common are not compared.
+    assert report.common_tasks(by_algo(keep({(a, e, s) for a, e, s in truth if a == "drq_dsr"}))) == (
+        sorted([REACHER, WALKER]),
+        3,
+    )
+    apart = keep({("drq", WALKER, s) for s in range(3)} | {("drq_dsr", REACHER, s) for s in range(3)})
+    assert report.common_tasks(by_algo(apart)) == ([], 0)
+    assert "no task with runs of every algorithm" in report.aggregate_table(apart, reps=100)[0]
+
+
 def test_report_command_writes_tables_with_metrics_and_learning_curve_pngs(logs, tmp_path):
     root, _ = logs
     driving = np.array([[10.0, 12.0], [20.0, 22.0]])

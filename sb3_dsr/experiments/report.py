@@ -12,7 +12,8 @@ else from rl-zoo3's ``<env>/args.yml`` and the folder names. It writes into ``--
   tasks with per-episode metrics (``metric_*`` arrays, e.g. the driving task's Table 2 columns) the same
   columns at the final evaluation; then, per suite, the interquartile mean (IQM) over tasks x seeds
   with a 95% stratified-bootstrap interval (rliable), of returns divided by 1000 for DistractingDMC
-  (its maximum return) and of raw returns otherwise;
+  (its maximum return) and of raw returns otherwise, every algorithm over the same tasks and number of
+  seeds (:func:`common_tasks`; what that leaves out of a grid in progress is listed);
 * ``learning_curves.png`` (every task) and ``curve_<env>.png`` (one per task): evaluation return
   against environment frames (agent steps x action repeat), mean and standard error over seeds.
 * where :mod:`sb3_dsr.experiments.evidence` has written them (``probe.json`` in a run's folder,
@@ -45,6 +46,7 @@ from sb3_dsr.common.atomic import atomic_path, copy_atomic, write_text_atomic
 __all__ = [
     "Run",
     "aggregate_table",
+    "common_tasks",
     "find_runs",
     "interval_estimate",
     "mean_and_se",
@@ -364,38 +366,97 @@ def machines_table(runs: Sequence[Run]) -> str:
     return "\n".join(lines)
 
 
-def score_matrix(runs: Sequence[Run], which: str) -> tuple[np.ndarray, list[str]]:
-    """(num_runs, num_tasks) normalized scores of one algorithm's runs; runs per task cut to the fewest."""
+def score_matrix(
+    runs: Sequence[Run], which: str, envs: Sequence[str] | None = None, runs_per_task: int | None = None
+) -> tuple[np.ndarray, list[str]]:
+    """(runs_per_task, num_tasks) normalized scores of one algorithm's runs, lowest seeds first.
+
+    :param envs: the tasks (default: every task of ``runs``)
+    :param runs_per_task: runs kept per task (default: the fewest any of the tasks has)
+    """
     by_env: dict[str, list[Run]] = defaultdict(list)
     for run in runs:
         by_env[run.env].append(run)
-    envs = sorted(by_env)
-    n = min(len(group) for group in by_env.values())
+    envs = sorted(by_env) if envs is None else sorted(envs)
+    n = min(len(by_env[env]) for env in envs) if runs_per_task is None else runs_per_task
     columns = []
     for env in envs:
         group = sorted(by_env[env], key=lambda r: -1 if r.seed is None else r.seed)[:n]
         columns.append([normalized_score(env, getattr(run, which)) for run in group])
-    return np.asarray(columns, dtype=np.float64).T, envs
+    return np.asarray(columns, dtype=np.float64).T, list(envs)
+
+
+def common_tasks(runs_by_algo: dict[str, Sequence[Run]]) -> tuple[list[str], int]:
+    """The tasks and the runs per task on which one suite's aggregate compares its algorithms.
+
+    IQM pools tasks x runs, so algorithms aggregated over different tasks, or over different runs per task,
+    are not comparable (while a grid is in progress, a task one algorithm has not reached would count for the
+    other only). Every algorithm gets the same tasks and the same number of runs per task: of the tasks all
+    algorithms have run, those with at least ``n`` runs of each, for the ``n`` that keeps the most task-runs
+    (a tie goes to more runs per task, which gives the bootstrap within-task spread to resample).
+
+    :return: (tasks, runs per task); no tasks where the algorithms have none in common
+    """
+    tasks = {run.env for algo_runs in runs_by_algo.values() for run in algo_runs}
+    counts = {  # per task, the runs of the algorithm that has the fewest there
+        env: min(sum(run.env == env for run in algo_runs) for algo_runs in runs_by_algo.values()) for env in tasks
+    }
+    best: tuple[int, int] = (0, 0)  # (task-runs, runs per task)
+    for n in sorted(set(counts.values()) - {0}):
+        best = max(best, (n * sum(count >= n for count in counts.values()), n))
+    n = best[1]
+    return (sorted(env for env, count in counts.items() if n and count >= n), n)
+
+
+def _runs(count: int) -> str:
+    return f"{count} run" if count == 1 else f"{count} runs"
 
 
 def aggregate_table(runs: Sequence[Run], reps: int = 50_000, seed: int = 0) -> tuple[str, str]:
-    """Markdown: IQM with 95% bootstrap interval per suite and algorithm (best and final), and the method."""
+    """Markdown: IQM with 95% bootstrap interval per suite and algorithm (best and final), over the tasks and
+    runs per task of :func:`common_tasks`, then a line per suite naming what that leaves out; and the method."""
     lines = [
         "| suite | algorithm | tasks x seeds | IQM best [95% CI] | IQM final [95% CI] |",
         "|---|---|---|---|---|",
     ]
+    notes: list[str] = []
     method = ""
-    by_suite: dict[tuple[str, str], list[Run]] = defaultdict(list)
+    by_suite: dict[str, dict[str, list[Run]]] = defaultdict(lambda: defaultdict(list))
     for run in runs:
-        by_suite[(suite(run.env), run.algo)].append(run)
-    for (name, algo), group in sorted(by_suite.items()):
-        cells = []
-        for which in ("best", "final"):
-            scores, envs = score_matrix(group, which)
-            point, low, high, method = interval_estimate(scores, reps=reps, seed=seed)
-            cells.append(f"{point:.3f} [{low:.3f}, {high:.3f}]")
-        lines.append(f"| {name} | {algo} | {len(envs)} x {scores.shape[0]} | {cells[0]} | {cells[1]} |")
-    return "\n".join(lines), method
+        by_suite[suite(run.env)][run.algo].append(run)
+    for name in sorted(by_suite):
+        runs_by_algo = by_suite[name]
+        envs, n = common_tasks(runs_by_algo)
+        if not envs:
+            notes.append(
+                f"{name}: no task with runs of every algorithm ({', '.join(sorted(runs_by_algo))}), no aggregate."
+            )
+            continue
+        for algo in sorted(runs_by_algo):
+            cells = []
+            for which in ("best", "final"):
+                scores, _ = score_matrix(runs_by_algo[algo], which, envs, n)
+                point, low, high, method = interval_estimate(scores, reps=reps, seed=seed)
+                cells.append(f"{point:.3f} [{low:.3f}, {high:.3f}]")
+            lines.append(f"| {name} | {algo} | {len(envs)} x {n} | {cells[0]} | {cells[1]} |")
+        left_out = []
+        for algo in sorted(runs_by_algo):
+            per_env: dict[str, int] = defaultdict(int)
+            for run in runs_by_algo[algo]:
+                per_env[run.env] += 1
+            left_out += [f"{env} ({algo}: {_runs(count)})" for env, count in sorted(per_env.items()) if env not in envs]
+            extra = sum(count - n for env, count in per_env.items() if env in envs)
+            if extra:
+                left_out.append(f"{extra} more {'run' if extra == 1 else 'runs'} of {algo} on these tasks")
+        notes.append(
+            f"{name}: {', '.join(envs)}, the lowest {n} seed{'s' if n > 1 else ''} of each"
+            + (
+                f"; left out so that every algorithm counts the same tasks and runs: {'; '.join(left_out)}."
+                if left_out
+                else "."
+            )
+        )
+    return "\n".join(lines + [""] + [f"- {note}" for note in notes]), method
 
 
 # ------------------------------------------------------------------------------------------------- evidence
@@ -642,7 +703,9 @@ def write_report(roots: Sequence[str | Path], out_dir: str | Path, reps: int = 5
         "## Aggregate",
         "",
         "Interquartile mean over tasks x seeds (DistractingDMC returns / 1000), 95% stratified-bootstrap "
-        f"interval, {reps:,} resamples ({method}).",
+        f"interval, {reps:,} resamples ({method}). Every algorithm of a suite is counted on the same tasks with "
+        "the same number of seeds (the lowest seeds of each), so that the rows compare; what that leaves out "
+        "is listed below the table.",
         "",
         aggregate,
         "",
