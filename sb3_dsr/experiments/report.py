@@ -33,7 +33,7 @@ import argparse
 import json
 import math
 import re
-from collections import defaultdict
+from collections import Counter, defaultdict
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -383,7 +383,7 @@ def score_matrix(
     for env in envs:
         group = sorted(by_env[env], key=lambda r: -1 if r.seed is None else r.seed)[:n]
         columns.append([normalized_score(env, getattr(run, which)) for run in group])
-    return np.asarray(columns, dtype=np.float64).T, list(envs)
+    return np.asarray(columns, dtype=np.float64).T, envs
 
 
 def common_tasks(runs_by_algo: dict[str, Sequence[Run]]) -> tuple[list[str], int]:
@@ -397,10 +397,9 @@ def common_tasks(runs_by_algo: dict[str, Sequence[Run]]) -> tuple[list[str], int
 
     :return: (tasks, runs per task); no tasks where the algorithms have none in common
     """
-    tasks = {run.env for algo_runs in runs_by_algo.values() for run in algo_runs}
-    counts = {  # per task, the runs of the algorithm that has the fewest there
-        env: min(sum(run.env == env for run in algo_runs) for algo_runs in runs_by_algo.values()) for env in tasks
-    }
+    per_algo = [Counter(run.env for run in algo_runs) for algo_runs in runs_by_algo.values()]
+    tasks = set().union(*per_algo)
+    counts = {env: min(per_task[env] for per_task in per_algo) for env in tasks}  # the algorithm with the fewest
     best: tuple[int, int] = (0, 0)  # (task-runs, runs per task)
     for n in sorted(set(counts.values()) - {0}):
         best = max(best, (n * sum(count >= n for count in counts.values()), n))
@@ -408,8 +407,8 @@ def common_tasks(runs_by_algo: dict[str, Sequence[Run]]) -> tuple[list[str], int
     return (sorted(env for env, count in counts.items() if n and count >= n), n)
 
 
-def _runs(count: int) -> str:
-    return f"{count} run" if count == 1 else f"{count} runs"
+def _count(count: int, noun: str) -> str:
+    return f"{count} {noun}" if count == 1 else f"{count} {noun}s"
 
 
 def aggregate_table(runs: Sequence[Run], reps: int = 50_000, seed: int = 0) -> tuple[str, str]:
@@ -441,15 +440,15 @@ def aggregate_table(runs: Sequence[Run], reps: int = 50_000, seed: int = 0) -> t
             lines.append(f"| {name} | {algo} | {len(envs)} x {n} | {cells[0]} | {cells[1]} |")
         left_out = []
         for algo in sorted(runs_by_algo):
-            per_env: dict[str, int] = defaultdict(int)
-            for run in runs_by_algo[algo]:
-                per_env[run.env] += 1
-            left_out += [f"{env} ({algo}: {_runs(count)})" for env, count in sorted(per_env.items()) if env not in envs]
-            extra = sum(count - n for env, count in per_env.items() if env in envs)
+            per_task = Counter(run.env for run in runs_by_algo[algo])
+            left_out += [
+                f"{env} ({algo}: {_count(count, 'run')})" for env, count in sorted(per_task.items()) if env not in envs
+            ]
+            extra = sum(count - n for env, count in per_task.items() if env in envs)
             if extra:
-                left_out.append(f"{extra} more {'run' if extra == 1 else 'runs'} of {algo} on these tasks")
+                left_out.append(f"{_count(extra, 'more run')} of {algo} on these tasks")
         notes.append(
-            f"{name}: {', '.join(envs)}, the lowest {n} seed{'s' if n > 1 else ''} of each"
+            f"{name}: {', '.join(envs)}, the lowest {_count(n, 'seed')} of each"
             + (
                 f"; left out so that every algorithm counts the same tasks and runs: {'; '.join(left_out)}."
                 if left_out
