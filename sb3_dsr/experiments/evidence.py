@@ -84,7 +84,7 @@ class EvidenceStep:
         first = self.specs[0]
         if self.kind in ("probe", "latents"):
             return f"{self.kind} {first.name}"
-        return f"tsne {first.env} seed {first.seed} ({', '.join(s.algo for s in self.specs)})"
+        return f"tsne {first.env} seed {first.seed} ({', '.join(s.label for s in self.specs)})"
 
 
 def probe_path(results: str | os.PathLike, spec: RunSpec) -> Path:
@@ -151,13 +151,13 @@ def plan_evidence(
             latents_coming.setdefault(spec, latents_path(results, spec).is_file())
     order = {algo: i for i, algo in enumerate(ALGOS)}
     for (env, seed), group in by_task_seed.items():
-        if len({spec.algo for spec in group}) < 2:
+        if len({spec.label for spec in group}) < 2:
             continue  # t-SNE is a comparison: it needs two algorithms
-        group = sorted(group, key=lambda spec: (order.get(spec.algo, len(order)), spec.algo))
+        group = sorted(group, key=lambda spec: (order.get(spec.algo, len(order)), spec.label))
         if tsne_paths(results, env, seed)[1].is_file():
             steps.append(EvidenceStep("tsne", tuple(group), "done"))
             continue
-        missing = [spec.algo for spec in group if not latents_coming[spec]]
+        missing = [spec.label for spec in group if not latents_coming[spec]]
         why = f"waits for the latents of {', '.join(missing)}" if missing else ""
         steps.append(EvidenceStep("tsne", tuple(group), "waiting" if missing else "todo", why))
     return steps
@@ -223,7 +223,7 @@ def run_evidence(
                     written.append(Path(kwargs["latents_out"]))
             elif step.kind == "latents":
                 (spec,) = step.specs
-                entry = run_latents(run_dir(root, spec), spec.env, label=spec.algo, **(tsne_kwargs or {}))
+                entry = run_latents(run_dir(root, spec), spec.env, label=spec.label, **(tsne_kwargs or {}))
                 written = [save_latents(entry, latents_path(results, spec))]
             else:
                 first = step.specs[0]

@@ -13,6 +13,8 @@ dmcgb    DMC-GB's protocol: walker-walk x 3 seeds x {drq, svea, drq_dsr},   2M f
 gen      the pre-registered generalisation grid (results/gen/PROTOCOL.md): 50K frames (25K agent steps),
          walker-walk x 5 seeds x {drq, drq_dsr}; a DrQ finger-spin pilot, and   64x64, batch 32, bf16,
          finger-spin x 3 seeds x {drq, drq_dsr} if the pilot learns             four evaluation conditions
+update_order  reacher-easy x 3 seeds x {drq, drq_dsr, drq_dsr_joint}: does the   12K frames (3K agent steps),
+         encoder update order move DrQDSR's latent with the video?             64x64, batch 32
 ======== ================================================================ ==========================
 
 Every run uses the project's hyperparameters (``hyperparams/<algo>.yml``, the paper's Table A1);
@@ -68,6 +70,8 @@ class RunSpec:
     :param n_timesteps: agent steps (``None``: the YAML's ``n_timesteps``)
     :param save_freq: agent steps between resumable checkpoints
     :param args: further ``rl_zoo3.train`` arguments, e.g. ``("-params", "batch_size:32")``
+    :param variant: a named variant of ``algo`` that ``args`` configure (``"joint"``: DrQDSR's joint encoder
+        update), so that two runs of one algorithm, env and seed can share a grid; ``None``: the algorithm's own
     """
 
     algo: str
@@ -76,16 +80,25 @@ class RunSpec:
     n_timesteps: int | None = None
     save_freq: int = 10_000
     args: tuple[str, ...] = field(default_factory=tuple)
+    variant: str | None = None
+
+    @property
+    def label(self) -> str:
+        """What tables and plots call the run's algorithm: ``<algo>`` or ``<algo>_<variant>``."""
+        return self.algo if self.variant is None else f"{self.algo}_{self.variant}"
 
     @property
     def name(self) -> str:
-        """``<algo>/<env>/seed_<seed>``: the run's name, and its folder under ``results/<grid>/``."""
-        return f"{self.algo}/{self.env}/seed_{self.seed}"
+        """``<label>/<env>/seed_<seed>``: the run's name, and its folder under ``results/<grid>/``."""
+        return f"{self.label}/{self.env}/seed_{self.seed}"
 
     def to_dict(self) -> dict[str, Any]:
-        """The specification as JSON values (what ``runner.json`` records, to tell runs apart)."""
+        """The specification as JSON values (what ``runner.json`` records, to tell runs apart); ``variant`` only
+        where one is set, so the records of runs without one read as they always have."""
         payload = asdict(self)
         payload["args"] = list(self.args)
+        if self.variant is None:
+            del payload["variant"]
         return payload
 
 
@@ -159,6 +172,46 @@ def smoke_grid() -> list[RunSpec]:
         for algo in ("drq_dsr", "drq")
         for seed in (0, 1)
     ]
+
+
+#: The update-order comparison (docs/algorithms.md): the smoke grid's settings, evaluated every 4K frames.
+UPDATE_ORDER_OVERRIDES = (
+    "--env-kwargs", "action_repeat:4", "size:64", "distraction:'hard'", "protocol:'paper'", "videos:'train'",
+    "--eval-freq", "1000", "--eval-episodes", "5",
+)  # fmt: skip
+#: Each variant's one ``-params`` group (rl-zoo3 keeps only the last one given): "separate" is the paper preset.
+#: fp32 on every run, so that the runs compare on any machine.
+UPDATE_ORDER_POLICY_KWARGS = "dict(net_arch=[1024, 1024], features_dim=50, encoder_kwargs=dict(precision='fp32'))"
+UPDATE_ORDER_PARAMS = {
+    None: ("-params", "batch_size:32", f"policy_kwargs:{UPDATE_ORDER_POLICY_KWARGS}"),
+    "joint": (
+        "-params", "batch_size:32", f"policy_kwargs:{UPDATE_ORDER_POLICY_KWARGS}",
+        "dsr_kwargs:dict(preset='paper', encoder_update='joint')",
+    ),
+}  # fmt: skip
+
+
+def update_order_grid() -> list[RunSpec]:
+    """Whether DrQDSR's encoder update order moves its latent with the video: reacher-easy, seeds 0-2, DrQ,
+    DrQDSR "paper" (``encoder_update="separate"``, Algorithm 1) and DrQDSR with the joint update (variant
+    ``joint``), 12K frames (3K agent steps) at 64x64 and batch 32; each final model's state-matched shift and
+    retrieval come from the runner's evidence step (``make report GRID=update_order``)."""
+    runs = []
+    for seed in SEEDS:
+        for algo, variant in (("drq_dsr", None), ("drq_dsr", "joint"), ("drq", None)):
+            params = UPDATE_ORDER_PARAMS[variant]
+            runs.append(
+                RunSpec(
+                    algo,
+                    dmc_env("reacher-easy"),
+                    seed,
+                    n_timesteps=3_000,
+                    save_freq=1_000,
+                    args=(*UPDATE_ORDER_OVERRIDES, *params),
+                    variant=variant,
+                )
+            )
+    return runs
 
 
 #: The DMControl Generalization Benchmark comparison (issue 26): the backbone, DMC-GB's strong baseline and DSR.
@@ -289,6 +342,7 @@ GRIDS = {
     "smoke": smoke_grid,
     "dmcgb": dmcgb_grid,
     "gen": gen_grid,
+    "update_order": update_order_grid,
 }
 
 
@@ -306,10 +360,10 @@ def select(
     envs: Sequence[str] | None = None,
     seeds: Sequence[int] | None = None,
 ) -> list[RunSpec]:
-    """The runs of ``specs`` with one of ``algos``, ``envs`` and ``seeds`` (None: any). An env is a Gymnasium ID
+    """The runs of ``specs`` with one of ``algos`` (an algorithm, or a variant's label), ``envs`` and ``seeds`` (None: any). An env is a Gymnasium ID
     or a DistractingDMC task name (``walker-stand``). A value that no run of ``specs`` has raises ValueError
     naming the values there are, so that a typo does not select nothing in silence."""
-    grid_algos, grid_envs, grid_seeds = {s.algo for s in specs}, {s.env for s in specs}, {s.seed for s in specs}
+    grid_algos, grid_envs, grid_seeds = {s.label for s in specs} | {s.algo for s in specs}, {s.env for s in specs}, {s.seed for s in specs}
     wanted_envs = None if envs is None else [env if env in grid_envs else dmc_env(env) for env in envs]
     for flag, given, there in (
         ("--algos", algos, grid_algos),
@@ -323,7 +377,7 @@ def select(
     return [
         spec
         for spec in specs
-        if (algos is None or spec.algo in algos)
+        if (algos is None or spec.algo in algos or spec.label in algos)
         and (wanted_envs is None or spec.env in wanted_envs)
         and (seeds is None or spec.seed in seeds)
     ]

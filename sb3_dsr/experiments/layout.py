@@ -28,13 +28,20 @@ class RunFailed(RuntimeError):
     """A run's process failed or stopped short of its planned number of timesteps."""
 
 
+def log_folder(root: str | os.PathLike, spec: RunSpec) -> Path:
+    """The rl-zoo3 log folder (``-f``) of ``spec``: ``ROOT/seed_<seed>``, and a folder of its own below that for
+    a variant (rl-zoo3 names run directories by algorithm and env only, so two variants would share one)."""
+    folder = Path(root) / f"seed_{spec.seed}"
+    return folder if spec.variant is None else folder / f"variant_{spec.variant}"
+
+
 def run_dir(root: str | os.PathLike, spec: RunSpec) -> Path:
     """rl-zoo3's directory of ``spec`` under the grid's log root."""
-    return Path(root) / f"seed_{spec.seed}" / spec.algo / f"{spec.env}_1"
+    return log_folder(root, spec) / spec.algo / f"{spec.env}_1"
 
 
 def results_dir(results: str | os.PathLike, spec: RunSpec) -> Path:
-    """The folder of ``spec``'s results in the results tree: ``RESULTS/<algo>/<env>/seed_<seed>``."""
+    """The folder of ``spec``'s results in the results tree: ``RESULTS/<label>/<env>/seed_<seed>``."""
     return Path(results) / spec.name
 
 

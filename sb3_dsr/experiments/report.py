@@ -152,6 +152,17 @@ def _default_action_repeat(env: str) -> int:
     return int(DMC_TASKS.get((match["domain"], match["task"]), 4))
 
 
+def _variant(path: Path) -> str | None:
+    """The variant the runner's done record (``runner.json``, in the results tree) gives the run, if any."""
+    record = path / "runner.json"
+    if not record.is_file():
+        return None
+    try:
+        return (json.loads(record.read_text()).get("spec") or {}).get("variant")
+    except json.JSONDecodeError:
+        return None
+
+
 def load_run(path: Path) -> Run | None:
     """The run in ``path`` (an rl-zoo3 run directory or a results folder), or None if it has no evaluations
     yet or nothing says which algorithm and env it is."""
@@ -165,6 +176,9 @@ def load_run(path: Path) -> Run | None:
     algo = run.get("algo") or (path.parent.name if match else None)
     if env is None or algo is None:
         return None
+    variant = _variant(path)
+    if variant is not None:
+        algo = f"{algo}_{variant}"  # a named variant (RunSpec.variant) is its own row
     seed: int | None = None
     env_kwargs: dict[str, Any] = {}
     if run:

@@ -50,7 +50,15 @@ from typing import Any
 from sb3_dsr.common.atomic import copy_atomic, write_json_atomic
 from sb3_dsr.experiments.evidence import evidence_after_run
 from sb3_dsr.experiments.grids import GRID_PRECISION, GRIDS, RunSpec, grid, select
-from sb3_dsr.experiments.layout import DONE_FILE, RunFailed, finished_record, results_dir, run_dir, run_status
+from sb3_dsr.experiments.layout import (
+    DONE_FILE,
+    RunFailed,
+    finished_record,
+    log_folder,
+    results_dir,
+    run_dir,
+    run_status,
+)
 
 __all__ = [
     "DONE_FILE",
@@ -157,7 +165,7 @@ def command_for(
     command = [
         sys.executable, "-m", "sb3_dsr.zoo", "train", "--no-summary",
         "--algo", spec.algo, "--env", spec.env, "--seed", str(spec.seed),
-        "-f", str(Path(root) / f"seed_{spec.seed}"),
+        "-f", str(log_folder(root, spec)),
         "--save-freq", str(spec.save_freq), "--num-threads", str(threads), "--log-interval", "10",
     ]  # fmt: skip
     if spec.n_timesteps is not None:
@@ -438,7 +446,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     whole_grid = grid(args.grid, results)
     if args.n_timesteps is not None:
         whole_grid = [
-            RunSpec(s.algo, s.env, s.seed, args.n_timesteps, min(s.save_freq, args.n_timesteps), s.args)
+            RunSpec(s.algo, s.env, s.seed, args.n_timesteps, min(s.save_freq, args.n_timesteps), s.args, s.variant)
             for s in whole_grid
         ]
     try:
