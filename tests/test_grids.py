@@ -16,6 +16,7 @@ from sb3_dsr.experiments.grids import (
     dmc_grid,
     driving_grid,
     grid,
+    select,
 )
 
 ENV_ID = "DistractingDMC-walker-walk-v0"
@@ -119,3 +120,35 @@ def test_the_runner_refuses_a_bf16_grid_where_bf16_is_not_native(monkeypatch):
     assert message is not None and "no native bf16" in message and "'gen'" in message
     with pytest.raises(SystemExit):
         runner.main(["gen", "--device", "cpu", "--root", "unused", "--no-results"])
+
+
+def _last_params(args: tuple[str, ...]) -> list[str]:
+    """The -params group rl-zoo3 applies: the last one given, up to the next flag."""
+    start = len(args) - 1 - args[::-1].index("-params")
+    group = []
+    for value in args[start + 1 :]:
+        if value.startswith("--"):
+            break
+        group.append(value)
+    return group
+
+
+def test_update_order_grid_runs_drq_and_both_update_orders_in_fp32_each_in_its_own_folders():
+    from sb3_dsr.experiments.layout import results_dir, run_dir
+
+    specs = grid("update_order")
+    assert [(s.label, s.seed) for s in specs] == [
+        (label, seed) for seed in (0, 1, 2) for label in ("drq_dsr", "drq_dsr-joint", "drq")
+    ]
+    for spec in specs:
+        params = _last_params(spec.args)
+        assert "batch_size:32" in params and any("precision='fp32'" in value for value in params)
+        dsr = [value for value in params if value.startswith("dsr_kwargs:")]
+        # The paper preset (separate update) comes from the YAML; the variant alone names the joint one.
+        assert dsr == (["dsr_kwargs:dict(preset='paper', encoder_update='joint')"] if spec.variant else [])
+        assert spec.n_timesteps == 3_000 and "size:64" in spec.args
+        assert ("variant" in spec.to_dict()) == (spec.variant is not None)  # older records read as before
+    by_seed = [s for s in specs if s.seed == 0]
+    assert len({run_dir("root", s) for s in by_seed}) == 3 and len({results_dir("r", s) for s in by_seed}) == 3
+    assert [s.label for s in select(specs, algos=["drq_dsr-joint"])] == ["drq_dsr-joint"] * 3
+    assert {s.label for s in select(specs, algos=["drq_dsr"])} == {"drq_dsr", "drq_dsr-joint"}

@@ -403,7 +403,7 @@ def test_state_matched_tables_against_a_hand_computation_with_holm_over_each_tas
         order = np.argsort(p_values)
         holm = np.empty(5)
         holm[order] = np.minimum(1, np.maximum.accumulate(p_values[order] * (5 - np.arange(5))))
-        rows = [line for line in lines if line.startswith(f"| {env} | drq_dsr | {seeds} vs {seeds} |")]
+        rows = [line for line in lines if line.startswith(f"| {env} | drq_dsr | drq | {seeds} vs {seeds} |")]
         assert len(rows) == 5  # the primary measures only: no row of a secondary one
         for i, item in enumerate(PRIMARY):
             low, high = welch[i].confidence_interval(0.95)
@@ -413,11 +413,11 @@ def test_state_matched_tables_against_a_hand_computation_with_holm_over_each_tas
             else:
                 verdict = "drq_dsr better" if (difference < 0) == (item["better"] == "lower") else "drq better"
             assert rows[i] == (
-                f"| {env} | drq_dsr | {seeds} vs {seeds} | 10K frames (2.5K agent steps) | {item['measure']} | "
+                f"| {env} | drq_dsr | drq | {seeds} vs {seeds} | 10K frames (2.5K agent steps) | {item['measure']} | "
                 f"{item['better']} | {difference:+.3f} [{low:+.3f}, {high:+.3f}] | {p_values[i]:.3f} | {holm[i]:.3f} | "
                 f"{detectable_by_search(x[:, i], y[:, i]):.3f} | {verdict} |"
             )
-    reacher = [line for line in lines if line.startswith(f"| {REACHER} | drq_dsr | 3 vs 3 |")]
+    reacher = [line for line in lines if line.startswith(f"| {REACHER} | drq_dsr | drq | 3 vs 3 |")]
     assert reacher[3].endswith("| drq better |") and reacher[4].endswith("| drq_dsr better |")  # from the JSON
     assert (
         lines[-1]
@@ -448,15 +448,15 @@ def test_a_grids_reread_covers_its_runs_without_transfer_and_the_runs_it_misses_
     row = next(line for line in lines if line.startswith(f"| {REACHER} | drq_dsr | 2 |"))
     assert row == f"| {REACHER} | drq_dsr | 2 | 10K frames (2.5K agent steps) | 158 (re-read) | 0.610 ± 0.010 | n/a | n/a | 0.350 ± 0.050 | n/a | 1/158 |"  # fmt: skip
     assert not any("transfer qpos" in line or "transfer.qpos.train_to_test |" in line for line in lines)
-    compared = [line for line in lines if line.startswith(f"| {REACHER} | drq_dsr | 2 vs 2 |")]
-    assert [line.split(" | ")[4] for line in compared] == ["shift.train_test", "retrieval.test_to_train"]
+    compared = [line for line in lines if line.startswith(f"| {REACHER} | drq_dsr | drq | 2 vs 2 |")]
+    assert [line.split(" | ")[5] for line in compared] == ["shift.train_test", "retrieval.test_to_train"]
     p_values = [
         scipy_stats.ttest_ind([0.6, 0.62], [0.5, 0.52], equal_var=False).pvalue,
         scipy_stats.ttest_ind([0.3, 0.4], [0.6, 0.7], equal_var=False).pvalue,
     ]
     low = min(p_values)
     holm = [min(1, 2 * p) if p == low else min(1, max(2 * low, p)) for p in p_values]
-    assert [line.split(" | ")[8] for line in compared] == [f"{p:.3f}" for p in holm]  # Holm over the 2 compared
+    assert [line.split(" | ")[9] for line in compared] == [f"{p:.3f}" for p in holm]  # Holm over the 2 compared
     text = "\n".join(lines)
     assert "Holm over the 2 primary measures compared; not compared" in text and "a re-read has no transfer" in text
     assert (
@@ -471,3 +471,31 @@ def test_a_grids_reread_covers_its_runs_without_transfer_and_the_runs_it_misses_
     row = next(line for line in report.state_matched_tables([grid]).splitlines() if line.startswith(f"| {REACHER} | drq | 2 |"))  # fmt: skip
     assert "| 158 (re-read), 256 (probe) | 0.300 ± 0.200 |" in row and row.endswith("| 1/158, 1/256 |")
     assert report.state_matched_tables([tmp_path / "nothing"]) is None
+
+
+def test_a_named_variant_is_its_own_row_and_is_compared_with_its_algorithm_as_well_as_the_baseline(tmp_path):
+    rng = np.random.default_rng(5)
+    measures = [item["measure"] for item in PRIMARY]
+    grid = tmp_path / "update_order"
+    values = {}
+    for label, algo, variant, offset in (
+        ("drq", "drq", None, 0.0),
+        ("drq_dsr", "drq_dsr", None, 0.1),
+        ("drq_dsr-joint", "drq_dsr", "joint", 0.3),
+    ):
+        values[label] = 0.3 + offset + rng.normal(0, 0.01, size=(3, 5))
+        for seed in range(3):
+            folder = grid / label / REACHER / f"seed_{seed}"
+            write_probe(folder, algo, REACHER, seed, dict(zip(measures, values[label][seed], strict=True)))
+            spec = {"algo": algo, "env": REACHER, "seed": seed} | ({"variant": variant} if variant else {})
+            (folder / "runner.json").write_text(json.dumps({"status": "done", "spec": spec}))
+    lines = report.state_matched_tables([grid]).splitlines()
+    shift = values["drq_dsr-joint"][:, 3]
+    assert f"| {REACHER} | drq_dsr-joint | 3 | 10K frames (2.5K agent steps) | 256 (probe) | {mean_se(shift)} |" in (
+        "\n".join(lines)
+    )
+    pairs = {tuple(line.split(" | ")[1:3]) for line in lines if " | 3 vs 3 | " in line}
+    assert pairs == {("drq_dsr", "drq"), ("drq_dsr-joint", "drq"), ("drq_dsr-joint", "drq_dsr")}
+    row = next(line for line in lines if "| drq_dsr-joint | drq_dsr | 3 vs 3 |" in line and "shift.train_test" in line)
+    difference = shift.mean() - values["drq_dsr"][:, 3].mean()
+    assert f"| {difference:+.3f} [" in row and row.endswith("| drq_dsr better |")  # joint's shift is 0.2 higher

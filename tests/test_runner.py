@@ -413,3 +413,26 @@ def test_a_failed_evidence_step_is_reported_with_the_run_not_raised(tmp_path):
     text = evidence.evidence_after_run([SPEC], SPEC, root, results)
     assert text.startswith("evidence step failed (ProbeInputError") and "make evidence" in text
     assert not evidence.probe_path(results, SPEC).exists()
+
+
+@pytest.mark.slow
+def test_a_variant_runs_beside_its_algorithm_in_its_own_folders_with_its_own_settings(tmp_path):
+    # The two runs share algorithm, env and seed: only the variant's folder keeps rl-zoo3 from writing both into
+    # one run directory, and only its -params group makes it the joint update.
+    joint_args = (*TINY[:8], "dsr_kwargs:dict(preset='paper', encoder_update='joint')", *TINY[8:])
+    base = RunSpec("drq_dsr", ENV_ID, seed=6, n_timesteps=200, save_freq=100, args=TINY)
+    joint = RunSpec("drq_dsr", ENV_ID, seed=6, n_timesteps=200, save_freq=100, args=joint_args, variant="joint")
+    root, results = tmp_path / "logs", tmp_path / "results"
+    outcomes = runner.run_grid([base, joint], root, jobs=2, results=results)
+    assert [outcome.action for outcome in outcomes] == ["started", "started"], [o.error for o in outcomes]
+    assert runner.run_dir(root, joint) != runner.run_dir(root, base)
+    for spec, update in ((base, "separate"), (joint, "joint")):
+        model = DrQDSR.load(runner.run_dir(root, spec) / f"{ENV_ID}.zip")
+        assert model.dsr_config.encoder_update == update
+        record = json.loads((results / spec.name / "runner.json").read_text())
+        assert record["spec"] == spec.to_dict()
+        assert ("variant" in record["spec"]) == (spec.variant is not None)
+    assert (results / "drq_dsr-joint" / ENV_ID / "seed_6" / "evaluations.npz").is_file()
+    rows = report.task_table(report.find_runs([results]))
+    assert any(f"| {ENV_ID} | drq_dsr-joint | 1 |" in line for line in rows.splitlines())
+    assert any(f"| {ENV_ID} | drq_dsr | 1 |" in line for line in rows.splitlines())

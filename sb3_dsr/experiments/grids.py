@@ -13,7 +13,7 @@ dmcgb    DMC-GB's protocol: walker-walk x 3 seeds x {drq, svea, drq_dsr},   2M f
 gen      the pre-registered generalisation grid (results/gen/PROTOCOL.md): 50K frames (25K agent steps),
          walker-walk x 5 seeds x {drq, drq_dsr}; a DrQ finger-spin pilot, and   64x64, batch 32, bf16,
          finger-spin x 3 seeds x {drq, drq_dsr} if the pilot learns             four evaluation conditions
-update_order  reacher-easy x 3 seeds x {drq, drq_dsr, drq_dsr_joint}: does the   12K frames (3K agent steps),
+update_order  reacher-easy x 3 seeds x {drq, drq_dsr, drq_dsr-joint}: does the   12K frames (3K agent steps),
          encoder update order move DrQDSR's latent with the video?             64x64, batch 32
 ======== ================================================================ ==========================
 
@@ -58,6 +58,8 @@ DMC_ACTION_REPEAT = {
     "walker-stand": 4,
 }
 SEEDS = (0, 1, 2)
+#: Between an algorithm and a variant's name in a run's label (``drq_dsr-joint``); rl-zoo3's names have none.
+VARIANT_SEPARATOR = "-"
 
 
 @dataclass(frozen=True)
@@ -84,8 +86,8 @@ class RunSpec:
 
     @property
     def label(self) -> str:
-        """What tables and plots call the run's algorithm: ``<algo>`` or ``<algo>_<variant>``."""
-        return self.algo if self.variant is None else f"{self.algo}_{self.variant}"
+        """What tables and plots call the run's algorithm: ``<algo>`` or ``<algo>-<variant>``."""
+        return self.algo if self.variant is None else f"{self.algo}{VARIANT_SEPARATOR}{self.variant}"
 
     @property
     def name(self) -> str:
@@ -363,7 +365,11 @@ def select(
     """The runs of ``specs`` with one of ``algos`` (an algorithm, or a variant's label), ``envs`` and ``seeds`` (None: any). An env is a Gymnasium ID
     or a DistractingDMC task name (``walker-stand``). A value that no run of ``specs`` has raises ValueError
     naming the values there are, so that a typo does not select nothing in silence."""
-    grid_algos, grid_envs, grid_seeds = {s.label for s in specs} | {s.algo for s in specs}, {s.env for s in specs}, {s.seed for s in specs}
+    grid_algos, grid_envs, grid_seeds = (
+        {s.label for s in specs} | {s.algo for s in specs},
+        {s.env for s in specs},
+        {s.seed for s in specs},
+    )
     wanted_envs = None if envs is None else [env if env in grid_envs else dmc_env(env) for env in envs]
     for flag, given, there in (
         ("--algos", algos, grid_algos),

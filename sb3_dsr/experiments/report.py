@@ -59,6 +59,7 @@ import numpy as np
 
 from sb3_dsr.common.atomic import atomic_path, copy_atomic, write_text_atomic
 from sb3_dsr.experiments import stats
+from sb3_dsr.experiments.grids import VARIANT_SEPARATOR
 
 __all__ = [
     "ConditionEvaluations",
@@ -163,6 +164,12 @@ def _variant(path: Path) -> str | None:
         return None
 
 
+def _with_variant(algo: str, path: Path) -> str:
+    """``algo``, or ``<algo>-<variant>`` for a run of a named variant (``RunSpec.variant``): its own row."""
+    variant = _variant(path)
+    return algo if variant is None else f"{algo}{VARIANT_SEPARATOR}{variant}"
+
+
 def load_run(path: Path) -> Run | None:
     """The run in ``path`` (an rl-zoo3 run directory or a results folder), or None if it has no evaluations
     yet or nothing says which algorithm and env it is."""
@@ -176,9 +183,7 @@ def load_run(path: Path) -> Run | None:
     algo = run.get("algo") or (path.parent.name if match else None)
     if env is None or algo is None:
         return None
-    variant = _variant(path)
-    if variant is not None:
-        algo = f"{algo}_{variant}"  # a named variant (RunSpec.variant) is its own row
+    algo = _with_variant(algo, path)
     seed: int | None = None
     env_kwargs: dict[str, Any] = {}
     if run:
@@ -748,7 +753,7 @@ def _probe_files(roots: Iterable[str | Path]) -> list[dict[str, Any]]:
             found.append(
                 {
                     "env": result["env"],
-                    "algo": run.get("algo") or model.get("algo") or "?",
+                    "algo": _with_variant(run.get("algo") or model.get("algo") or "?", path.parent),
                     "seed": None if seed is None else int(seed),
                     "path": path.parent,
                     "result": result,
@@ -961,6 +966,13 @@ def _merged_primary(group: Sequence[StateMatchedRun]) -> dict[str, str]:
     return merged
 
 
+def _variant_base(algo: str) -> str | None:
+    """The algorithm a named variant's label is of (``drq_dsr`` for ``drq_dsr-joint``), or None: a variant is
+    compared with its own algorithm as well as with the baseline."""
+    base, separator, _ = algo.partition(VARIANT_SEPARATOR)
+    return base if separator else None
+
+
 def state_matched_tables(
     roots: Iterable[str | Path],
     baseline: str = BASELINE_ALGO,
@@ -972,7 +984,8 @@ def state_matched_tables(
     First, per task and algorithm, the mean ± s.e. over seeds of the shift and retrieval scores
     (:data:`STATE_MATCHED_COLUMNS`, with retrieval's chance level) and of the transfer scores
     (:data:`STATE_MATCHED_TRANSFER_COLUMNS`), with the probed models' budget. Then, per task, each algorithm
-    minus ``baseline`` on each primary measure (the files' ``primary`` lists, with the direction that is better):
+    minus ``baseline``, and a named variant minus its own algorithm (``drq_dsr-joint``
+    minus ``drq_dsr``), on each primary measure (the files' ``primary`` lists, with the direction that is better):
     the difference of means with its 95% interval by ``method`` (:func:`stats.difference_interval`; the seeds of
     two algorithms are different runs, so nothing is paired), Welch's p-value, its Holm adjustment over the
     primary measures of that task and algorithm (:func:`stats.holm`), the smallest difference detectable at 80%
@@ -1034,10 +1047,14 @@ def state_matched_tables(
                     "not on the same states."
                 )
         rows = []
-        for (env, algo), group in groups.items():
-            reference = groups.get((env, baseline))
-            if algo == baseline or reference is None:
-                continue
+        comparisons = [
+            (env, algo, reference_algo)
+            for env, algo in groups
+            for reference_algo in dict.fromkeys((baseline, _variant_base(algo)))
+            if reference_algo is not None and algo != reference_algo and (env, reference_algo) in groups
+        ]
+        for env, algo, reference_algo in comparisons:
+            group, reference = groups[(env, algo)], groups[(env, reference_algo)]
             family, skipped = [], []
             for measure, better in _merged_primary(group + reference).items():
                 x, y = _measure_values(group, measure), _measure_values(reference, measure)
@@ -1051,18 +1068,21 @@ def state_matched_tables(
             spent = _probed_budget(env, [{"result": r.probe} for r in group + reference])
             for (measure, better, difference, detectable), holm_p in zip(family, adjusted, strict=True):
                 if holm_p < stats.ALPHA:
-                    verdict = f"{algo if (difference.estimate < 0) == (better == 'lower') else baseline} better"
+                    winner = algo if (difference.estimate < 0) == (better == "lower") else reference_algo
+                    verdict = f"{winner} better"
                 else:
                     verdict = "no detected difference"
                 rows.append(
-                    f"| {env} | {algo} | {difference.n_x} vs {difference.n_y} | {spent} | {measure} | {better} | "
+                    f"| {env} | {algo} | {reference_algo} | {difference.n_x} vs {difference.n_y} | {spent} | "
+                    f"{measure} | {better} | "
                     f"{difference.estimate:+.3f} [{difference.low:+.3f}, {difference.high:+.3f}] | "
                     f"{difference.p_value:.3f} | {holm_p:.3f} | {detectable:.3f} | {verdict} |"
                 )
             if skipped:
                 why = " (a re-read has no transfer scores, below)" if any(r.source == "re-read" for r in group) else ""
                 notes.append(
-                    f"{env}, {algo} against {baseline}: Holm over the {_count(len(family), 'primary measure')} "
+                    f"{env}, {algo} against {reference_algo}: Holm over the "
+                    f"{_count(len(family), 'primary measure')} "
                     f"compared; not compared, fewer than 2 seeds with a value on a side{why}: {', '.join(skipped)}."
                 )
         if rows:
@@ -1070,9 +1090,9 @@ def state_matched_tables(
                 "",
                 "\n".join(
                     [
-                        f"| task | algorithm | seeds vs {baseline} | model at | measure | better | difference of "
-                        f"means [95% CI] | Welch p | Holm p | detectable difference (80% power) | verdict |",
-                        "|---|---|---|---|---|---|---|---:|---:|---:|---|",
+                        "| task | algorithm | against | seeds | model at | measure | better | difference of "
+                        "means [95% CI] | Welch p | Holm p | detectable difference (80% power) | verdict |",
+                        "|---|---|---|---|---|---|---|---|---:|---:|---:|---|",
                         *rows,
                     ]
                 ),
