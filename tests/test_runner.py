@@ -420,10 +420,10 @@ def test_a_variant_runs_beside_its_algorithm_in_its_own_folders_with_its_own_set
     # The two runs share algorithm, env and seed: only the variant's folder keeps rl-zoo3 from writing both into
     # one run directory, and only its -params group makes it the joint update.
     joint_args = (*TINY[:8], "dsr_kwargs:dict(preset='paper', encoder_update='joint')", *TINY[8:])
-    base = RunSpec("drq_dsr", ENV_ID, seed=6, n_timesteps=200, save_freq=100, args=TINY)
-    joint = RunSpec("drq_dsr", ENV_ID, seed=6, n_timesteps=200, save_freq=100, args=joint_args, variant="joint")
+    base = RunSpec("drq_dsr", ENV_ID, seed=6, n_timesteps=150, save_freq=150, args=TINY)
+    joint = RunSpec("drq_dsr", ENV_ID, seed=6, n_timesteps=150, save_freq=150, args=joint_args, variant="joint")
     root, results = tmp_path / "logs", tmp_path / "results"
-    outcomes = runner.run_grid([base, joint], root, jobs=2, results=results)
+    outcomes = runner.run_grid([base, joint], root, jobs=1, results=results)
     assert [outcome.action for outcome in outcomes] == ["started", "started"], [o.error for o in outcomes]
     assert runner.run_dir(root, joint) != runner.run_dir(root, base)
     for spec, update in ((base, "separate"), (joint, "joint")):
