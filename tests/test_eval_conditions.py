@@ -286,3 +286,29 @@ def test_report_shows_each_condition_the_ratio_and_the_cost_paired_by_seed_and_f
     np.savez(plain / "evaluations.npz", timesteps=[5000], results=[[1.0]], ep_lengths=[[500]])
     (plain / "sb3_dsr_run.json").write_text(json.dumps({"algo": "drq", "env": WALKER, "seed": 0}))
     assert report.conditions_tables(report.find_runs([tmp_path / "plain"])) is None
+
+
+def test_the_end_of_run_summary_gives_each_conditions_last_evaluation(tmp_path):
+    import io
+
+    from sb3_dsr.zoo.summary import summarize_run
+
+    rng = np.random.default_rng(0)
+    run = {"algo": "drq", "env": "DistractingDMC-reacher-easy-v0", "n_timesteps": 400, "env_kwargs": {}}
+    (tmp_path / "sb3_dsr_run.json").write_text(json.dumps(run | {"eval_env_kwargs": {"videos": "test"}}))
+    expected = {}
+    for name, episodes in (("", 4), ("_train", 4), ("_dcs_hard", 2)):
+        results = rng.uniform(0, 500, size=(2, episodes))
+        np.savez(tmp_path / f"evaluations{name}.npz", timesteps=np.array([200, 400]), results=results)
+        expected[name] = results[-1]
+    out = io.StringIO()
+    summary = summarize_run(tmp_path, video_steps=0, out=out)
+    lines = out.getvalue().splitlines()
+    assert set(summary.conditions) == {"train", "dcs_hard"}  # evaluations.npz is the test env's own line
+    for name, last in expected.items():
+        if name:
+            condition = name.removeprefix("_")
+            line = f"  {condition}: {last.mean():.1f} ± {last.std():.1f} over {len(last)} episodes (step 400; "
+            assert any(text.startswith(line) for text in lines), (line, lines)
+    test = expected[""]
+    assert f"  last evaluation (step 400): {test.mean():.1f} ± {test.std():.1f} (std over episodes)" in lines

@@ -45,6 +45,8 @@ class RunSummary:
     :param final: (timestep, mean return, standard deviation, episodes) of the last evaluation, if any
     :param best: (timestep, mean return) of the best evaluation, if any
     :param video_return: the return over the steps the video shows
+    :param conditions: per further evaluation condition (``evaluations_<name>.npz``), its last evaluation as
+        ``final``
     :param files: the files written, by role (``"curve"``, ``"video"``, ``"summary"``)
     :param notes: why something was not written
     :param text: the printed summary
@@ -54,6 +56,7 @@ class RunSummary:
     final: tuple[int, float, float, int] | None = None
     best: tuple[int, float] | None = None
     video_return: float | None = None
+    conditions: dict[str, tuple[int, float, float, int]] = field(default_factory=dict)
     files: dict[str, Path] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
     text: str = ""
@@ -87,14 +90,28 @@ def watch_commands(run: dict[str, Any], run_dir: Path, log_folder: str | None = 
     }
 
 
-def _evaluations(run_dir: Path) -> tuple[np.ndarray, np.ndarray] | None:
-    path = run_dir / "evaluations.npz"
+def _evaluations(run_dir: Path, name: str = "evaluations.npz") -> tuple[np.ndarray, np.ndarray] | None:
+    path = run_dir / name
     if not path.is_file():
         return None
     with np.load(path) as data:
         timesteps = np.asarray(data["timesteps"], dtype=np.int64)
         results = np.asarray(data["results"], dtype=np.float64).reshape(len(timesteps), -1)
     return (timesteps, results) if timesteps.size else None
+
+
+def _last_evaluation(timesteps: np.ndarray, results: np.ndarray) -> tuple[int, float, float, int]:
+    return int(timesteps[-1]), float(results[-1].mean()), float(results[-1].std()), int(results.shape[1])
+
+
+def _condition_evaluations(run_dir: Path) -> dict[str, tuple[int, float, float, int]]:
+    """The last evaluation under each further condition (``evaluations_<name>.npz``, sb3_dsr.zoo.conditions)."""
+    found = {}
+    for path in sorted(run_dir.glob("evaluations_*.npz")):
+        evaluations = _evaluations(run_dir, path.name)
+        if evaluations is not None:
+            found[path.stem.removeprefix("evaluations_")] = _last_evaluation(*evaluations)
+    return found
 
 
 def _training_episodes(run_dir: Path) -> tuple[np.ndarray, np.ndarray] | None:
@@ -228,11 +245,12 @@ def summarize_run(
     if evaluations is not None:
         timesteps, results = evaluations
         means = results.mean(axis=1)
-        summary.final = (int(timesteps[-1]), float(means[-1]), float(results[-1].std()), int(results.shape[1]))
+        summary.final = _last_evaluation(timesteps, results)
         best = int(np.argmax(means))
         summary.best = (int(timesteps[best]), float(means[best]))
     else:
         summary.notes.append("no evaluation was run (--eval-freq -1?): no evaluation return to report")
+    summary.conditions = _condition_evaluations(run_dir)
 
     try:
         curve = run_dir / CURVE_FILE
@@ -303,6 +321,12 @@ def _format(
             f"Evaluation return on the evaluation env ({where}), {episodes} episodes:",
             f"  last evaluation (step {step:,}): {mean:.1f} ± {std:.1f} (std over episodes)",
             f"  best evaluation (step {summary.best[0]:,}): {summary.best[1]:.1f}",
+        ]
+    if summary.conditions:
+        lines.append("Under the further evaluation conditions (the same reset seeds), last evaluation:")
+        lines += [
+            f"  {name}: {mean:.1f} ± {std:.1f} over {episodes} episodes (step {step:,}; evaluations_{name}.npz)"
+            for name, (step, mean, std, episodes) in summary.conditions.items()
         ]
     model = summary.run_dir / f"{run['env']}.zip"
     lines += [f"Run directory: {summary.run_dir}", f"  model:          {model}"]
