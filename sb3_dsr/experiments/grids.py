@@ -177,20 +177,15 @@ def smoke_grid() -> list[RunSpec]:
 
 
 #: The update-order comparison (docs/algorithms.md): the smoke grid's settings, evaluated every 4K frames.
-UPDATE_ORDER_OVERRIDES = (
-    "--env-kwargs", "action_repeat:4", "size:64", "distraction:'hard'", "protocol:'paper'", "videos:'train'",
-    "--eval-freq", "1000", "--eval-episodes", "5",
-)  # fmt: skip
+UPDATE_ORDER_OVERRIDES = (*SMOKE_OVERRIDES[:6], "--eval-freq", "1000", "--eval-episodes", "5")
 #: Each variant's one ``-params`` group (rl-zoo3 keeps only the last one given): "separate" is the paper preset.
 #: fp32 on every run, so that the runs compare on any machine.
 UPDATE_ORDER_POLICY_KWARGS = "dict(net_arch=[1024, 1024], features_dim=50, encoder_kwargs=dict(precision='fp32'))"
+_UPDATE_ORDER_SHARED_PARAMS = ("-params", "batch_size:32", f"policy_kwargs:{UPDATE_ORDER_POLICY_KWARGS}")
 UPDATE_ORDER_PARAMS = {
-    None: ("-params", "batch_size:32", f"policy_kwargs:{UPDATE_ORDER_POLICY_KWARGS}"),
-    "joint": (
-        "-params", "batch_size:32", f"policy_kwargs:{UPDATE_ORDER_POLICY_KWARGS}",
-        "dsr_kwargs:dict(preset='paper', encoder_update='joint')",
-    ),
-}  # fmt: skip
+    None: _UPDATE_ORDER_SHARED_PARAMS,
+    "joint": (*_UPDATE_ORDER_SHARED_PARAMS, "dsr_kwargs:dict(preset='paper', encoder_update='joint')"),
+}
 
 
 def update_order_grid() -> list[RunSpec]:
