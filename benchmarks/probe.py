@@ -1,12 +1,13 @@
 """The toy-task linear probe (sb3_dsr.analysis.toy_probe) over seeds and DSR variants, and the gradient shares.
 
-Every row trains on ``PixelPointMassEnv(size=24, background="train")`` (a fresh noise image every step; with
-``--pool K`` a fixed pool of K images instead) for the same number of environment steps and gradient updates,
-then fits a ridge probe from the frozen, standardised latent to the true state (the position) on latents of the
-training distribution and reports its normalised MSE (MSE / state variance: 0 perfect, 1 no information):
+Every row trains under one toy condition (``--condition``, envs.toy.TOY_CONDITIONS; B0, the default, is
+``PixelPointMassEnv(size=24, background="train")`` with a fresh noise image every step) for the same number of
+environment steps and gradient updates, then fits a ridge probe from the frozen, standardised latent to the true
+state on latents of the training distribution and reports its normalised MSE (MSE / state variance: 0 perfect,
+1 no information):
 
-* ``unseen``: fresh images of the training palette that training never saw;
-* ``test pal.``: fresh images of the disjoint "test" palette; ``refit``: a probe cross-fit on them;
+* ``unseen``: backgrounds of the training distribution that training never saw (B0: fresh images of its palette);
+* ``other dist.``: the other distribution (B0: the disjoint "test" palette); ``refit``: a probe cross-fit on it;
 * ``z std``: mean per-dimension std of the latent on ``unseen`` (near 0: collapsed);
 * ``bg share``: share of the latent's variance that the background explains at a fixed state history;
 * ``inverse`` / ``const.``: the inverse head's loss on replay windows and the best constant prediction's loss
@@ -20,6 +21,9 @@ averaged over phases of training, and its ratio to the critic's. Run::
     python benchmarks/probe.py --seeds 0 1 2 3 4 --workers 2
     python benchmarks/probe.py --seeds 0 1 2 3 4 --variants drq paper joint --workers 2 --results probe.jsonl
     python benchmarks/probe.py --gradients --seeds 0 --variants paper reference
+
+The pre-registered toy grids (toy_bridge, toy_terms) run the same measurement through
+``python -m sb3_dsr.experiments.toy_grids``.
 """
 
 from __future__ import annotations
@@ -38,34 +42,16 @@ from typing import Any
 import numpy as np
 import torch as th
 
+from envs.toy import TOY_CONDITIONS
 from sb3_dsr.analysis import toy_probe
 
-#: name -> (label, dsr_kwargs or None for DrQ).
-VARIANTS: dict[str, tuple[str, dict[str, Any] | str | None]] = {
-    "drq": ("DrQ", None),
-    "paper": ('DrQDSR "paper" (encoder_update="separate")', "paper"),
-    "joint": ('"paper", encoder_update="joint"', {"encoder_update": "joint"}),
-    "reference": ('DrQDSR "reference" (2 minibatches/step)', "reference"),
-    "reference1": ('DrQDSR "reference", 1 minibatch/step', {"preset": "reference", "minibatches_per_step": 1}),
-    "no_forward": ('"paper", use_forward=False', {"use_forward": False}),
-    "kl_mean": ('"paper", kl_reduction="mean"', {"kl_reduction": "mean"}),
-    "rec_sample": ('"paper", reconstruction="sample_distance"', {"reconstruction": "sample_distance"}),
-    "rec_through": (
-        '"paper", reconstruction_gradient="state_model_and_encoder"',
-        {"reconstruction_gradient": "state_model_and_encoder"},
-    ),
-    "phase_raw": ('"paper", phase_distance="raw"', {"phase_distance": "raw"}),
-    "std_sigmoid": ('"paper", std "sigmoid", min_std=1e-4', {"std_parameterization": "sigmoid", "min_std": 1e-4}),
-    "one_and_seq": ('"paper", forward_objective="one_and_seq"', {"forward_objective": "one_and_seq"}),
-    "previous_actor": ('"paper", adaptive_pi_old="previous_actor"', {"adaptive_pi_old": "previous_actor"}),
-    "buffer_action": ('"paper", adaptive_pi_old="buffer_action"', {"adaptive_pi_old": "buffer_action"}),
-}
+VARIANTS = toy_probe.VARIANTS
 DEFAULT_VARIANTS = ("drq", "paper", "reference")
 COLUMNS = (
     ("seen", "seen"),
     ("unseen", "unseen"),
-    ("test_palette", "test pal."),
-    ("test_palette_refit", "refit"),
+    ("other", "other dist."),
+    ("other_refit", "refit"),
     ("unseen_latent_std", "z std"),
     ("bg_share", "bg share"),
     ("inverse", "inverse"),
@@ -75,34 +61,17 @@ COLUMNS = (
 )
 
 
-def run_one(job: tuple[str, int, int, int]) -> dict[str, Any]:
-    """Train one variant from one seed and measure it (runs in a worker process)."""
+def run_one(job: tuple[str, int, int, str]) -> dict[str, Any]:
+    """Train one variant from one seed under one toy condition and measure it (runs in a worker process)."""
     th.set_num_threads(1)
-    name, seed, steps, pool = job
-    train_env = {**toy_probe.TRAIN_ENV, "background_pool": pool or None}
-    data = toy_probe.make_probe_data(train_env)
-    dsr_kwargs = VARIANTS[name][1]
-    model, initial_encoder, seconds = toy_probe.train(
-        dsr_kwargs, seed=seed, steps=steps, train_env=train_env, use_dsr=dsr_kwargs is not None
-    )
-    unseen_env = {**train_env, "background_pool": None}
-    result: dict[str, Any] = {"name": name, "seed": seed, **toy_probe.probe_errors(model.policy.encoder, data)}
-    result["bg_share"] = toy_probe.background_share(model.policy.encoder, unseen_env)
-    if dsr_kwargs is not None and model.dsr_heads.inverse is not None:
-        result["inverse"], result["inverse_constant"] = toy_probe.inverse_loss_against_constant(model)
-    returns = [info["r"] for info in model.ep_info_buffer]
-    result["return"] = float(np.mean(returns[-20:])) if returns else float("nan")
-    result["ms_per_update"] = 1000 * seconds / max(model._n_updates, 1)
-    if name == "drq":  # the random-initialisation floor, once per seed
-        result["init"] = toy_probe.probe_errors(initial_encoder, data)
-        result["init"]["bg_share"] = toy_probe.background_share(initial_encoder, unseen_env)
-    return result
+    name, seed, steps, condition = job
+    return {"name": name, "seed": seed, **toy_probe.run_toy(name, condition, seed, steps)}
 
 
-def gradient_job(job: tuple[str, int, int, int, int]) -> list[dict[str, float]]:
+def gradient_job(job: tuple[str, int, int, str, int]) -> list[dict[str, float]]:
     th.set_num_threads(1)
-    name, seed, steps, pool, every = job
-    train_env = {**toy_probe.TRAIN_ENV, "background_pool": pool or None}
+    name, seed, steps, condition, every = job
+    train_env = toy_probe.condition_envs(condition)["train"]
     return toy_probe.encoder_gradient_norms(VARIANTS[name][1], seed=seed, steps=steps, train_env=train_env, every=every)
 
 
@@ -155,10 +124,10 @@ def print_table(results: list[dict[str, Any]], variants: Sequence[str], seeds: S
     print(f"\nseeds {list(seeds)}")
 
 
-def run_all(jobs: list[tuple[str, int, int, int]], workers: int, results_file: Path | None) -> list[dict[str, Any]]:
+def run_all(jobs: list[tuple[str, int, int, str]], workers: int, results_file: Path | None) -> list[dict[str, Any]]:
     """Every job's result, in the jobs' order. With ``results_file`` (JSON lines), each run is appended to it as it
     finishes, and runs already there are read back instead of trained again: an interrupted sweep resumes."""
-    done: dict[tuple[str, int, int, int], dict[str, Any]] = {}
+    done: dict[tuple[str, int, int, str], dict[str, Any]] = {}
     if results_file is not None and results_file.is_file():
         for line in results_file.read_text().splitlines():
             record = json.loads(line)
@@ -179,7 +148,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--variants", nargs="+", default=list(DEFAULT_VARIANTS), choices=sorted(VARIANTS))
     parser.add_argument("--steps", type=int, default=toy_probe.STEPS)
-    parser.add_argument("--pool", type=int, default=0, help="train on K fixed background images (0: fresh ones)")
+    parser.add_argument(
+        "--condition", default="B0", choices=sorted(TOY_CONDITIONS), help="the toy condition (envs.toy.TOY_CONDITIONS)"
+    )
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--gradients", action="store_true", help="print the encoder-gradient norms per term")
     parser.add_argument("--every", type=int, default=25, help="updates between gradient measurements")
@@ -194,7 +165,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     print(f"# {args.steps} env steps = {args.steps - toy_probe.AGENT_KWARGS['learning_starts']} updates per run")
     start = time.perf_counter()
     if args.gradients:
-        jobs = [(name, seed, args.steps, args.pool, args.every) for name in args.variants for seed in args.seeds]
+        jobs = [(name, seed, args.steps, args.condition, args.every) for name in args.variants for seed in args.seeds]
         with ProcessPoolExecutor(args.workers) as pool:
             records = list(pool.map(gradient_job, jobs))
         per_variant: dict[str, list[list[dict[str, float]]]] = {}
@@ -202,7 +173,7 @@ def main(argv: Sequence[str] | None = None) -> None:
             per_variant.setdefault(name, []).append(runs)
         print_gradient_table(per_variant)
     else:
-        jobs = [(name, seed, args.steps, args.pool) for name in args.variants for seed in args.seeds]
+        jobs = [(name, seed, args.steps, args.condition) for name in args.variants for seed in args.seeds]
         results = run_all(jobs, args.workers, args.results)
         print_table(results, args.variants, args.seeds)
     print(f"# {time.perf_counter() - start:.0f} s, load {os.getloadavg()[0]:.1f}")
