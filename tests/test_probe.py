@@ -104,11 +104,13 @@ def _pool_match(frame: np.ndarray, pool: list[np.ndarray]) -> float:
 
 
 def test_probe_sets_hold_the_backgrounds_they_claim():
-    assert set(probe_sets()) == {"fit", "unseen", "test_palette"}
-    sets = probe_sets({**TRAIN_ENV, "background_pool": 4})
-    assert set(sets) == {"fit", "seen", "unseen", "test_palette"}
+    assert set(probe_sets()) == {"fit", "unseen", "other"}
+    assert probe_sets("B0")["fit"] == TRAIN_ENV == dict(size=24, background="train")
+    assert probe_sets("B0")["other"] == dict(size=24, background="test")
+    sets = probe_sets("B1")
+    assert set(sets) == {"fit", "seen", "unseen", "other"}
     pool = PixelPointMassEnv(**sets["fit"])._pool
-    assert len(pool) == 4
+    assert len(pool) == 2
     fit_obs, _ = rollout(sets["fit"], n_episodes=2, seed=5)
     unseen_obs, states = rollout(sets["unseen"], n_episodes=2, seed=5)
     assert unseen_obs.shape == (40, 9, 24, 24) and states.shape == (40, 2)
