@@ -12,7 +12,7 @@ SEED ?= 0
 LOGDIR ?= logs
 THREADS ?= 1
 
-.PHONY: install test test-fast test-zoo-oldest footage video-table davis driving-reference lint format train bench-train bench-speed bench-memory bench-zoo-hook bench-envs obs-grid driving-strip bench-dmc bench-driving bench-mini bench-gen bench-smoke collect evidence report report-docs clean
+.PHONY: install test test-fast test-zoo-oldest footage video-table davis driving-reference lint format train bench-train bench-speed bench-memory bench-zoo-hook bench-envs obs-grid driving-strip bench-dmc bench-driving bench-mini bench-gen bench-toy bench-smoke collect evidence report report-docs clean
 
 # An editable install cannot carry the rl-zoo3 start-up hook (sb3_dsr_zoo.pth): install-hook writes it.
 $(STAMP): setup.cfg setup.py constraints.txt
@@ -108,6 +108,12 @@ bench-gen: $(STAMP)
 # The pipeline end to end in about half an hour: reacher-easy x 2 seeds x {drq, drq_dsr}, 12K frames.
 bench-smoke: $(STAMP)
 	$(RUNNER) smoke --root $(LOGDIR)/smoke --results $(RESULTS)/smoke
+# The pre-registered toy grids (results/toy_bridge/PROTOCOL.md, results/toy_terms/PROTOCOL.md): the walk from the
+# noise toy toward DistractingDMC (B0-B3) and its term ablation, about 20-60 s of a core per run; results/GRID/runs.jsonl.
+TOY_GRIDS = toy_bridge toy_terms
+bench-toy: $(STAMP)
+	$(PYTHON) -m sb3_dsr.experiments.toy_grids run toy_bridge --workers 2
+	$(PYTHON) -m sb3_dsr.experiments.toy_grids run toy_terms --workers 2
 # Copy the finished runs of GRID from its logs into results/GRID (the runner does this after every run).
 GRID ?= mini
 collect: $(STAMP)
@@ -122,11 +128,11 @@ evidence: $(STAMP)
 REPORT_IN ?= $(RESULTS)/$(GRID)
 REPORT_OUT ?= reports/$(GRID)
 report: $(STAMP)
-	$(PYTHON) -m sb3_dsr.experiments.report $(REPORT_IN) --out $(REPORT_OUT)
+	$(if $(filter $(GRID),$(TOY_GRIDS)),$(PYTHON) -m sb3_dsr.experiments.toy_grids report $(GRID) --out $(REPORT_OUT)/report.md,$(PYTHON) -m sb3_dsr.experiments.report $(REPORT_IN) --out $(REPORT_OUT))
 # The committed report of GRID (docs/results/GRID/: report.md and its PNGs) from the committed results/GRID; run it
 # after committing a run. tests/test_docs.py checks that the committed report.md is what this makes.
 report-docs: $(STAMP)
-	$(PYTHON) -m sb3_dsr.experiments.report results/$(GRID) --out docs/results/$(GRID)
+	$(if $(filter $(GRID),$(TOY_GRIDS)),$(PYTHON) -m sb3_dsr.experiments.toy_grids report $(GRID) --out docs/results/$(GRID)/report.md,$(PYTHON) -m sb3_dsr.experiments.report results/$(GRID) --out docs/results/$(GRID))
 
 # Gradient steps/s at batch 256 (stock SAC, DrQ variants, DrQDSR), then replay memory per transition.
 bench-speed: $(STAMP)

@@ -49,9 +49,15 @@ def test_readme_is_a_landing_page() -> None:
 
 @pytest.mark.parametrize("grid", REPORTED_GRIDS)
 def test_committed_report_is_what_make_report_docs_makes_from_the_committed_results(grid, tmp_path, monkeypatch):
-    from sb3_dsr.experiments import report
+    from sb3_dsr.experiments import report, toy_grids
 
-    monkeypatch.chdir(ROOT)  # the report names its input as the Makefile gives it: results/<grid>
+    monkeypatch.chdir(ROOT)
+    if grid in toy_grids.TOY_GRIDS:  # the toy grids' report is one page, from results/<grid>/runs.jsonl
+        made_text = toy_grids.report(toy_grids.TOY_GRIDS[grid], ROOT / "results")
+        assert made_text == (ROOT / "docs" / "results" / grid / "report.md").read_text(), (
+            f"docs/results/{grid}/report.md is not what results/{grid} gives now: run `make report-docs GRID={grid}`"
+        )
+        return  # the report names its input as the Makefile gives it: results/<grid>
     made = report.write_report([f"results/{grid}"], tmp_path)
     committed = ROOT / "docs" / "results" / grid
     assert made.read_text() == (committed / "report.md").read_text(), (
