@@ -429,10 +429,11 @@ def test_probe_cli_on_a_trained_run(zoo_run, tmp_path, capsys):
         again = measures_from_latents(
             saved["latents"][encoder], saved["targets"], saved["episode_seeds"], saved["meta"]["target_names"]
         )
-        assert again["shift"] == pytest.approx(matched[encoder]["shift"], rel=1e-5)  # from float32 latents
-        assert again["retrieval"] == pytest.approx(matched[encoder]["retrieval"])
+        # The reported scores were computed from the saved float32 latents themselves: the same numbers, on any CPU.
+        assert again["shift"] == matched[encoder]["shift"]
+        assert again["retrieval"] == matched[encoder]["retrieval"]
         for group, scores in matched[encoder]["transfer"].items():
-            assert again["transfer"][group]["train_to_test"] == pytest.approx(scores["train_to_test"], rel=1e-3)
+            assert again["transfer"][group] == scores
     expected_dtype = str(resolve_autocast_dtype("auto", th.device("cpu")) or th.float32).removeprefix("torch.")
     assert result["machine"]["encoder_dtype"] == expected_dtype and result["machine"]["device"] == "cpu"
 

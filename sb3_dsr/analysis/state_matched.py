@@ -41,6 +41,7 @@ from sb3_dsr.common.atomic import atomic_path
 __all__ = [
     "FOLDS",
     "LATENTS_FORMAT",
+    "LATENT_DTYPE",
     "PRIMARY",
     "TRANSFERS",
     "encode_state_set",
@@ -75,6 +76,9 @@ PRIMARY = (
 )
 #: The version of the latents file (:func:`save_state_matched_latents`).
 LATENTS_FORMAT = 1
+#: The dtype of the saved latents, and so of the latents every reported measure is computed from: a
+#: recomputation from the file (:func:`load_state_matched_latents`) sees the very numbers the report did.
+LATENT_DTYPE = np.float32
 #: A latent dimension whose std (pooled over the compared renders) is below this share of the largest one's is
 #: left out of distances: standardising it would blow rounding noise up to a full dimension.
 _DEAD_DIMENSION = 1e-6
@@ -199,6 +203,8 @@ def measures_from_latents(
     """
     if "train" not in latents or "test" not in latents:
         raise ValueError(f"the state-matched measures need the train and test renders, got {sorted(latents)}")
+    # In float64 from here: exact from saved float32 latents, so a recomputation from the file gives the same scores.
+    latents = {render: np.asarray(z, dtype=np.float64) for render, z in latents.items()}
     lengths = {render: len(z) for render, z in latents.items()}
     if len(set(lengths.values())) != 1 or len(episodes) != lengths["train"]:
         raise ValueError(f"every render needs the same states: {lengths}, {len(episodes)} episode labels")
@@ -238,8 +244,9 @@ def roles(groups: list[str]) -> dict[str, Any]:
 
 
 def encode_state_set(encoder: th.nn.Module, state_set: StateSet) -> dict[str, np.ndarray]:
-    """The encoder's latents (N, L) float64 of each render of the set."""
-    return {render: encode(encoder, state_set.observations[render]) for render in RENDERS}
+    """The encoder's latents (N, L) of each render of the set, as :data:`LATENT_DTYPE` (the dtype they are saved
+    in, so that the measures of a probe and those recomputed from its file start from the same numbers)."""
+    return {render: encode(encoder, state_set.observations[render]).astype(LATENT_DTYPE) for render in RENDERS}
 
 
 def run_state_matched(
@@ -302,7 +309,7 @@ def save_state_matched_latents(
         arrays[f"{split}_start"] = np.array([b.start_frame for b in backgrounds])
     for encoder, by_render in latents.items():
         for render, z in by_render.items():
-            arrays[f"{encoder}_z_{render}"] = np.asarray(z, dtype=np.float32)
+            arrays[f"{encoder}_z_{render}"] = np.asarray(z, dtype=LATENT_DTYPE)
     info = {
         "format": LATENTS_FORMAT,
         "set": state_set.description,
