@@ -16,6 +16,7 @@ The DMControl Generalization Benchmark's test modes are protocols too (``protoco
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 import warnings
@@ -49,6 +50,7 @@ from envs.videos import SPLITS, VIDEO_SETS, list_videos, resized_videos, split_s
 
 __all__ = [
     "DEFAULT_ACTION_REPEAT",
+    "DEFAULT_RENDER_SIZE",
     "PROTOCOLS",
     "VIDEO_ORDERS",
     "DistractingDMCEnv",
@@ -59,6 +61,9 @@ __all__ = [
 
 #: Action repeat of a dm_control task that is not in :data:`envs.DMC_TASKS`.
 DEFAULT_ACTION_REPEAT = 4
+#: Side of the frames ``render()`` draws by default with ``render_mode="rgb_array"`` (a video a person can watch,
+#: whatever the observation size; the observation's own frame when that is larger).
+DEFAULT_RENDER_SIZE = 256
 #: ``"paper"``: the DSR paper's protocol (background video only; 2 training videos, all test videos).
 #: ``"dcs"``: the Distracting Control Suite's (background, camera and colour; 4 / 8 / all videos).
 #: ``"clean"``: no distraction (the same as ``distraction=None``; DMC-GB's training scene).
@@ -269,7 +274,9 @@ class DistractingDMCEnv(gym.Env[np.ndarray, np.ndarray]):
     :param num_videos: the first ``num_videos`` videos of the split, overriding the protocol
     :param camera_id: model camera to render from (0: the task's default view)
     :param shadows: render shadows (default True, as dm_control; False is ~2-3x faster on a CPU)
-    :param render_size: frame size of :meth:`render` (default: the observation frame itself)
+    :param render_size: frame side of :meth:`render`, the same scene drawn again at a size a person can watch
+        (default with ``render_mode="rgb_array"``: :data:`DEFAULT_RENDER_SIZE`, or the observation frame itself
+        when it is larger); the observations do not change with it
     :param slices: slices of MuJoCo's built-in spheres, capsules and cylinders (default: the model's, 28;
         stacks scale with it). The software renderer's cost is mostly vertices: 12 renders 2-6x faster and
         looks alike at 84x84, but the pixels differ from the default
@@ -357,7 +364,11 @@ class DistractingDMCEnv(gym.Env[np.ndarray, np.ndarray]):
         )
         self.frame_stack = _check_int("frame_stack", frame_stack, 1, 64)
         self.size = _check_int("size", size, 16, 1024)
+        if render_size is None and render_mode == "rgb_array" and self.size < DEFAULT_RENDER_SIZE:
+            render_size = DEFAULT_RENDER_SIZE
         self.render_size = None if render_size is None else _check_int("render_size", render_size, 16, 2048)
+        if self.render_size == self.size:
+            self.render_size = None  # render() returns the observation's own frame
         self.slices = None if slices is None else _check_int("slices", slices, 4, 128)
         self.render_mode = render_mode
         self.split = videos
@@ -418,6 +429,12 @@ class DistractingDMCEnv(gym.Env[np.ndarray, np.ndarray]):
         self._action_high = np.asarray(spec.maximum, np.float64)
         self.action_space = spaces.Box(-1.0, 1.0, shape=spec.shape, dtype=np.float32)
         self.observation_space = spaces.Box(0, 255, shape=(3 * self.frame_stack, self.size, self.size), dtype=np.uint8)
+        step_limit = float(self._env._step_limit)  # dm_control's time limit in control steps
+        #: Agent steps of an episode (the task's control steps over the action repeat, the last step maybe
+        #: shorter); ``None`` for a task without a time limit. Algorithms check their windows against it.
+        self.max_episode_steps: int | None = (
+            math.ceil(math.ceil(step_limit) / self.action_repeat) if math.isfinite(step_limit) else None
+        )
         agent_dt = self._env.control_timestep() * self.action_repeat
         self.metadata = {**type(self).metadata, "render_fps": max(1, round(1.0 / agent_dt))}
 
@@ -468,9 +485,19 @@ class DistractingDMCEnv(gym.Env[np.ndarray, np.ndarray]):
         if dmcgb_mode is not None:
             self.dmcgb_source = described.split(":", 1)[0]
             self.metadata["dmcgb"] = {"mode": dmcgb_mode, "source": self.dmcgb_source, "data": described}
+            if self.dmcgb_source == "stand-in":
+                warnings.warn(
+                    f"protocol={dmcgb_mode!r} runs on a stand-in for DMC-GB's data ({described.split(': ', 1)[1]}): "
+                    "its scores are not comparable with DMC-GB's published ones. For DMC-GB's own colours and "
+                    "videos set DMCGB_DIR (or pass dmcgb_dir=) to DMC-GB's src/env/data folder.",
+                    dmcgb.DMCGBStandInWarning,
+                    stacklevel=2,
+                )
 
         biggest = max(self.size, self.render_size or 0)
         size_render_buffers(model, biggest, biggest)
+        # The shadow map stays the observation's: a render view leaves the agent's frames as without one.
+        model.vis.quality.shadowsize = 1 << max(6, (self.size - 1).bit_length())
         if self.slices is not None:  # read when the rendering context is made, below
             model.vis.quality.numslices = self.slices
             model.vis.quality.numstacks = max(4, round(self.slices * 16 / 28))

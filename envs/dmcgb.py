@@ -48,6 +48,7 @@ __all__ = [
     "STAND_IN_SIZE",
     "STAND_IN_STD",
     "VIDEO_MODES",
+    "DMCGBStandInWarning",
     "DMCGBVideos",
     "check_dmcgb_dir",
     "clear_video_cache",
@@ -83,6 +84,10 @@ STAND_IN_GRID_OFFSET = 0.1
 STAND_IN_SEED = 0
 #: Bytes of decoded DMC-GB video frames kept in a process (least recently used dropped first).
 VIDEO_CACHE_BYTES = 1 << 30
+
+
+class DMCGBStandInWarning(UserWarning):
+    """A DMC-GB protocol runs on the stand-ins (no ``DMCGB_DIR``): its scores are not DMC-GB's."""
 
 
 # ------------------------------------------------------------------------------------------ the folder

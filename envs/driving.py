@@ -28,6 +28,7 @@ Use :func:`episode_metrics` to turn one episode's infos into the paper's Table 2
 
 from __future__ import annotations
 
+import copy
 import math
 import os
 from collections.abc import Sequence
@@ -39,6 +40,7 @@ from gymnasium import spaces
 
 __all__ = [
     "COLLISION_COEF",
+    "DEFAULT_RENDER_SIZE",
     "DT",
     "MAX_COLLISION_STEPS",
     "STEER_COEF",
@@ -48,6 +50,8 @@ __all__ = [
     "episode_metrics",
 ]
 
+#: Height of the frames ``render()`` draws by default with ``render_mode="rgb_array"`` (a watchable video).
+DEFAULT_RENDER_SIZE = 256
 #: Control period of the paper's driving task [s].
 DT = 0.05
 #: C_i of the paper's reward (per N s of collision impulse).
@@ -151,9 +155,16 @@ class DrivingDistractedEnv(gym.Env[np.ndarray, np.ndarray]):
     after ``max_episode_steps`` agent steps (``truncated``).
 
     :param distractions: ``None`` (clean task), ``"train"`` or ``"test"`` (disjoint sources and ranges).
-    :param render_mode: ``None`` or ``"rgb_array"`` (``render()`` returns the newest frame, H x W x 3).
+    :param render_mode: ``None`` or ``"rgb_array"`` (``render()`` returns the newest frame, H x W x 3, drawn
+        again at ``render_size``).
     :param frame_height: frame height in pixels.
     :param frame_width: frame width in pixels (a multiple of ``cameras``).
+    :param size: shorthand of DistractingDMC's ``size``: ``frame_height=size`` and ``frame_width=cameras * size``
+        (square cameras, the paper's 84x252 at 84); not together with ``frame_height`` / ``frame_width``.
+    :param render_size: height of the frames ``render()`` draws (the width keeps the frame's aspect), the same
+        scene and distractions as the observation at a size a person can watch; default
+        :data:`DEFAULT_RENDER_SIZE` with ``render_mode="rgb_array"`` (the observation's own frame when it is
+        at least as tall).
     :param frame_stack: frames stacked in an observation.
     :param cameras: number of roof cameras side by side (3 in the paper).
     :param camera_fov: horizontal field of view of each camera [degrees] (60 in the paper).
@@ -205,8 +216,8 @@ class DrivingDistractedEnv(gym.Env[np.ndarray, np.ndarray]):
         self,
         distractions: str | None = "train",
         render_mode: str | None = None,
-        frame_height: int = 84,
-        frame_width: int = 252,
+        frame_height: int | None = None,
+        frame_width: int | None = None,
         frame_stack: int = 3,
         cameras: int = 3,
         camera_fov: float = 60.0,
@@ -240,16 +251,26 @@ class DrivingDistractedEnv(gym.Env[np.ndarray, np.ndarray]):
         num_videos: int | None = None,
         video_set: str = "footage",
         road_overlays: bool = True,
+        size: int | None = None,
+        render_size: int | None = None,
     ) -> None:
         super().__init__()
+        if size is not None:
+            if frame_height is not None or frame_width is not None:
+                raise ValueError(
+                    f"size={size!r} sets frame_height=size and frame_width=cameras * size: pass either size or "
+                    f"frame_height / frame_width (got frame_height={frame_height!r}, frame_width={frame_width!r})."
+                )
+            size = _positive(size, "size", integer=True)
+            frame_height, frame_width = size, _positive(cameras, "cameras", integer=True) * size
         if distractions not in _DISTRACTIONS:
             raise ValueError(f"distractions={distractions!r} is not supported: use None (clean), 'train' or 'test'.")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode={render_mode!r} is not supported: use None or 'rgb_array'.")
         self.distractions = distractions
         self.render_mode = render_mode
-        self.frame_height = _positive(frame_height, "frame_height", integer=True)
-        self.frame_width = _positive(frame_width, "frame_width", integer=True)
+        self.frame_height = _positive(84 if frame_height is None else frame_height, "frame_height", integer=True)
+        self.frame_width = _positive(252 if frame_width is None else frame_width, "frame_width", integer=True)
         self.frame_stack = _positive(frame_stack, "frame_stack", integer=True)
         self.cameras = _positive(cameras, "cameras", integer=True)
         self.camera_fov = _positive(camera_fov, "camera_fov")
@@ -323,9 +344,11 @@ class DrivingDistractedEnv(gym.Env[np.ndarray, np.ndarray]):
                 road_overlays=self.road_overlays,
             )
         self._dist_rng = np.random.default_rng()
+        self._make_render_view(render_size, davis_dir, num_videos, video_set)
 
         self.road: Road | None = None
         self.vehicle: Vehicle | None = None
+        self._episodes = 0
         self._steps = 0
         self._total_distance = 0.0
         self._collision_steps = 0
@@ -427,6 +450,7 @@ class DrivingDistractedEnv(gym.Env[np.ndarray, np.ndarray]):
         }
         if self._distractor is not None:
             self._distractor.reset(self._dist_rng, self.rails)
+        self._episodes += 1
         frame = self._render_frame()
         for k in range(self.frame_stack):
             self._stack[k] = frame.transpose(2, 0, 1)
@@ -650,8 +674,48 @@ class DrivingDistractedEnv(gym.Env[np.ndarray, np.ndarray]):
         """Render the cameras, then compose the distractions; returns the frame buffer (H, W, 3)."""
         frame = self.camera.render(self.pose, self.layout, self._boxes())
         if self._distractor is not None:
+            if self._view_distractor is not None:  # what the render view needs to draw this very frame
+                self._view_step = (copy.deepcopy(self._dist_rng), self._distractor.step_state())
             self._distractor.apply(frame, self.camera.labels, self.camera.depth, self.pose, self._dist_rng)
         return frame
+
+    def _make_render_view(
+        self, render_size: int | None, davis_dir: str | os.PathLike | None, num_videos: int | None, video_set: str
+    ) -> None:
+        """The cameras (and distractions) of ``render()``, at ``render_size``; none if the frame is as large."""
+        if render_size is None:
+            render_size = DEFAULT_RENDER_SIZE if self.render_mode == "rgb_array" else self.frame_height
+        self.render_size = _positive(render_size, "render_size", integer=True)
+        self._view_camera: RoofCameras | None = None
+        self._view_distractor: SceneryDistractor | None = None
+        self._view_step: Any = None
+        self._view_episode = -1
+        if self.render_size <= self.frame_height:
+            return
+        panel = max(1, round(self.render_size * self.frame_width / (self.frame_height * self.cameras)))
+        self._view_camera = RoofCameras(
+            self.render_size, panel * self.cameras, count=self.cameras, fov=self.camera_fov,
+            mount_height=self.camera_height,
+        )  # fmt: skip
+        if self._distractor is not None:
+            self._view_distractor = SceneryDistractor(
+                self.distractions, self._view_camera, dt=self.dt * self.action_repeat, davis_dir=davis_dir,
+                num_videos=num_videos, video_set=video_set, road_overlays=self.road_overlays,
+            )  # fmt: skip
+
+    def _render_view(self) -> np.ndarray:
+        """The newest frame drawn again at ``render_size``: the same pose, traffic and distractions."""
+        assert self._view_camera is not None
+        frame = self._view_camera.render(self.pose, self.layout, self._boxes())
+        view, leader = self._view_distractor, self._distractor
+        if view is not None and leader is not None and self._view_step is not None:
+            if self._view_episode != self._episodes:
+                view.follow(leader)
+                self._view_episode = self._episodes
+            rng, state = self._view_step
+            view.set_step_state(state)
+            view.apply(frame, self._view_camera.labels, self._view_camera.depth, self.pose, copy.deepcopy(rng))
+        return frame.copy()
 
     @property
     def labels(self) -> np.ndarray:
@@ -669,12 +733,15 @@ class DrivingDistractedEnv(gym.Env[np.ndarray, np.ndarray]):
         return self._stack[order].reshape(self.observation_space.shape)
 
     def render(self) -> np.ndarray | None:
-        """The newest observed frame (H x W x 3 uint8) with ``render_mode="rgb_array"``, else ``None``."""
+        """The newest frame, H x W x 3 uint8 (``render_size`` high, the observation's aspect), with
+        ``render_mode="rgb_array"``, else ``None``."""
         if self.render_mode is None:
             gym.logger.warn('render() was called without render_mode: pass render_mode="rgb_array".')
             return None
         if self.road is None:
             raise RuntimeError("Call reset() before render().")
+        if self._view_camera is not None:
+            return self._render_view()
         return self._stack[self._newest].transpose(1, 2, 0).copy()
 
     def close(self) -> None:

@@ -449,6 +449,36 @@ class SceneryDistractor:
             "glare": self._glare,
         }
 
+    #: What :meth:`reset` draws that does not depend on the frame size (copied as is by :meth:`follow`).
+    _EPISODE_STATE = (
+        "_video", "_frame0", "_video_speed", "_parallax", "_tex_offset", "_rail_lo", "_rail_hi", "_shape_count", "_cloud_drift", "_lut", "_visibility", "_fog_colour", "_glare", "_sun_azimuth",
+        "_sun_elevation", "_noise_phase", "_rain", "params",
+    )  # fmt: skip
+
+    def follow(self, other: SceneryDistractor) -> None:
+        """Take ``other``'s episode (what its :meth:`reset` drew) at this distractor's frame size: the same video,
+        lighting, fog, glare and billboards; the cloud texture shared; the rain and sensor-noise patterns resized
+        from ``other``'s (nearest neighbour). A larger view of the scene the agent sees (``render_size``)."""
+        for name in self._EPISODE_STATE:
+            setattr(self, name, getattr(other, name))
+        self._cloud_tex = other._cloud_tex  # sampled by row fraction above the horizon: any frame size
+        size = (self.width, self.height)
+        self._rain_tex[:] = cv2.resize(other._rain_tex, size, interpolation=cv2.INTER_NEAREST)
+        scale = (self.width / other.width, self.height / other.height)
+        self._rain_velocity = (other._rain_velocity[0] * scale[0], other._rain_velocity[1] * scale[1])
+        for k in range(self._noise_pos.shape[0]):
+            self._noise_pos[k] = cv2.resize(other._noise_pos[k], size, interpolation=cv2.INTER_NEAREST)
+            self._noise_neg[k] = cv2.resize(other._noise_neg[k], size, interpolation=cv2.INTER_NEAREST)
+
+    def step_state(self) -> tuple[int, float | None, list[_Shape]]:
+        """What :meth:`apply` changes (time, the first pose's x, the billboards), to give a follower the same."""
+        return self._t, self._origin_x, [_Shape(**vars(shape)) for shape in self._shapes]
+
+    def set_step_state(self, state: tuple[int, float | None, list[_Shape]]) -> None:
+        """Set what :meth:`step_state` returned (the billboards copied, so the follower never moves the leader's)."""
+        self._t, self._origin_x = state[0], state[1]
+        self._shapes = [_Shape(**vars(shape)) for shape in state[2]]
+
     def _new_shape(self, rng: np.random.Generator, car_x: float, anywhere: bool) -> _Shape:
         s = self.spec
         radius = float(rng.uniform(*s.shape_radius))

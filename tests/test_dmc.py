@@ -11,6 +11,7 @@ from contextlib import closing
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported: headless rendering
 
+import cv2
 import gymnasium as gym
 import mujoco
 import numpy as np
@@ -95,6 +96,7 @@ def test_episode_is_1000_physics_steps_and_truncates():
             _, _, terminated, truncated, info = env.step(env.action_space.sample())
             steps += 1
         assert steps == 1000 // 8 and truncated and not terminated and info["physics_steps"] == 1000
+        assert env.unwrapped.max_episode_steps == steps  # what algorithms check their windows against
         with pytest.raises(RuntimeError, match="call reset"):
             env.step(env.action_space.sample())
 
@@ -108,6 +110,7 @@ def test_action_repeat_not_dividing_the_episode():
             done = terminated or truncated
             steps += 1
         assert steps == math.ceil(1000 / 3) and info["physics_steps"] == 1000
+        assert env.unwrapped.max_episode_steps == steps  # the last agent step is the shorter one
 
 
 @pytest.mark.parametrize(("domain", "task"), [("finger", "spin"), ("cheetah", "run")])
@@ -130,7 +133,7 @@ def test_clean_env_is_the_dm_control_task(domain, task):
 
 
 def test_frame_stack_newest_last_and_render():
-    with closing(make("DistractingDMC-walker-walk-v0", render_mode="rgb_array")) as env:
+    with closing(make("DistractingDMC-walker-walk-v0", render_mode="rgb_array", render_size=84)) as env:
         obs0, _ = env.reset(seed=0)
         np.testing.assert_array_equal(obs0[0:3], obs0[3:6])
         np.testing.assert_array_equal(obs0[3:6], obs0[6:9])
@@ -146,6 +149,32 @@ def test_frame_stack_newest_last_and_render():
         obs, _ = env.reset(seed=0)
         assert obs.shape == (6, 64, 64)
         assert env.render().shape == (128, 128, 3)
+
+
+ENV_48 = "DistractingDMC-reacher-easy-v0"
+
+
+def test_render_draws_a_watchable_frame_whatever_the_observation_size_and_leaves_observations_alone():
+    """A 48-pixel agent's video: render() draws the same scene at DEFAULT_RENDER_SIZE (256) by default, and the
+    observations are those of an env that never renders (the render view shares no state that they read)."""
+    kwargs = dict(size=48, action_repeat=8, videos="test")
+    with closing(make(ENV_48, render_mode="rgb_array", **kwargs)) as env, closing(make(ENV_48, **kwargs)) as plain:
+        assert env.unwrapped.render_size == 256 and plain.unwrapped.render_size is None
+        obs, _ = env.reset(seed=2)
+        np.testing.assert_array_equal(obs, plain.reset(seed=2)[0])
+        for _ in range(3):
+            action = env.action_space.sample()
+            obs, *_ = env.step(action)
+            np.testing.assert_array_equal(obs, plain.step(action)[0])
+            frame = env.render()
+            assert frame.shape == (256, 256, 3) and frame.dtype == np.uint8
+        # The same picture: shrunk to 48 pixels it is the observation's newest frame, up to resampling.
+        small = cv2.resize(frame, (48, 48), interpolation=cv2.INTER_AREA).astype(int)
+        assert np.abs(small - obs[-3:].transpose(1, 2, 0)).mean() < 12.0
+        assert frame.std() > 20.0  # the body and the video, not a blank frame
+    with closing(make(ENV_48, render_mode="rgb_array", size=300)) as env:
+        obs, _ = env.reset(seed=0)
+        np.testing.assert_array_equal(env.render(), obs[-3:].transpose(1, 2, 0))  # larger already: its own frame
 
 
 def test_coarser_slices_look_alike():

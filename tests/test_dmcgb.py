@@ -178,6 +178,7 @@ def test_two_seeds_give_different_colours_and_videos_one_seed_the_same():
         np.testing.assert_allclose(_self_rgba(u), [*entry["self_rgb"], 1.0])  # the agent's colour
         with warnings.catch_warnings():
             warnings.simplefilter("error")
+            warnings.simplefilter("ignore", dmcgb.DMCGBStandInWarning)  # expected here (no DMCGB_DIR), tested above
             gym_check_env(u)  # includes: the same seed gives the same observations
     with closing(_make("video_hard")) as env:
         env.reset(seed=0)
@@ -189,6 +190,20 @@ def test_two_seeds_give_different_colours_and_videos_one_seed_the_same():
 
 
 # --------------------------------------------------------------------------------------- DMC-GB's folder
+@pytest.mark.parametrize("protocol", ["video_hard", "color_hard"])
+def test_stand_ins_warn_at_construction_that_scores_are_not_dmcgbs_and_name_dmcgb_dir(protocol, tmp_path):
+    with pytest.warns(dmcgb.DMCGBStandInWarning) as caught:
+        env = _make(protocol, size=48)
+    env.close()
+    (message,) = [str(w.message) for w in caught if w.category is dmcgb.DMCGBStandInWarning]
+    assert f"protocol={protocol!r}" in message and "not comparable with DMC-GB's" in message
+    assert "DMCGB_DIR" in message and "dmcgb_dir=" in message  # the fix
+    with warnings.catch_warnings(record=True) as caught:  # DMC-GB's own data: no warning
+        warnings.simplefilter("always")
+        _make(protocol, size=48, dmcgb_dir=make_fake_dmcgb(tmp_path / "data")).close()
+    assert not [w for w in caught if w.category is dmcgb.DMCGBStandInWarning]
+
+
 def test_dmcgb_dir_colours_and_videos_in_its_layout(tmp_path, monkeypatch):
     root = make_fake_dmcgb(tmp_path / "data")
     with closing(_make("color_hard", dmcgb_dir=root)) as env:

@@ -8,6 +8,7 @@ import sys
 import warnings
 from pathlib import Path
 
+import cv2
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -179,8 +180,41 @@ def test_view_is_heading_up():
     assert np.mean(cams.labels != straight) > 0.05
 
 
+def test_size_sets_square_cameras_as_dmc_size_does():
+    env = gym.make("DrivingDistracted-v0", size=48, distractions=None)
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (9, 48, 144) and env.unwrapped.camera.panel == 48  # 3 square 48x48 cameras
+    assert DrivingDistractedEnv(distractions=None, size=40, cameras=2).observation_space.shape == (9, 40, 80)
+
+
+@pytest.mark.parametrize("distractions", [None, "train"])
+def test_render_draws_the_same_scene_at_a_watchable_size_and_leaves_observations_alone(distractions):
+    """render() draws the pose, traffic and distractions of the newest frame again, 256 pixels high by default
+    (the frame's aspect); the observations are those of an env that never renders."""
+    env = make(distractions, size=48, render_mode="rgb_array")
+    plain = make(distractions, size=48)
+    obs, _ = env.reset(seed=3)
+    np.testing.assert_array_equal(obs, plain.reset(seed=3)[0])
+    frames = [env.render()]
+    for t in range(6):
+        action = np.array([0.6, 0.02 * (-1) ** t], dtype=np.float32)
+        obs, *_ = env.step(action)
+        np.testing.assert_array_equal(obs, plain.step(action)[0])  # the render view draws nothing the agent sees
+        frames.append(env.render())
+    assert all(frame.shape == (256, 768, 3) and frame.dtype == np.uint8 for frame in frames)
+    # Shrunk to the observation's size, it is the observation's newest frame up to resampling (the weather's
+    # noise and rain are resized patterns, so a distracted frame differs a little more).
+    small = cv2.resize(frames[-1], (144, 48), interpolation=cv2.INTER_AREA).astype(int)
+    assert np.abs(small - newest(obs)).mean() < (3.0 if distractions is None else 12.0)
+    env.reset(seed=4)
+    plain.reset(seed=4)
+    next_episode = env.render()  # the new episode's draws (weather, video) at the render size too
+    small = cv2.resize(next_episode, (144, 48), interpolation=cv2.INTER_AREA).astype(int)
+    assert np.abs(small - newest(plain._observation())).mean() < (3.0 if distractions is None else 12.0)
+
+
 def test_frame_stack_holds_the_last_frames_oldest_first():
-    env = make("train", render_mode="rgb_array")
+    env = make("train", render_mode="rgb_array", render_size=84)  # render() at the observation's size
     obs, _ = env.reset(seed=1)
     np.testing.assert_array_equal(obs[0:3], obs[3:6])
     np.testing.assert_array_equal(obs[3:6], obs[6:9])
@@ -192,7 +226,7 @@ def test_frame_stack_holds_the_last_frames_oldest_first():
 
 
 def test_distractions_never_change_geometry_or_dynamics_but_recolour_road_and_vehicles():
-    envs = {d: make(d, render_mode="rgb_array") for d in SETTINGS}
+    envs = {d: make(d, render_mode="rgb_array", render_size=84) for d in SETTINGS}  # render(): the observation
     for e in envs.values():
         e.reset(seed=11)
     rng = np.random.default_rng(0)
@@ -232,8 +266,8 @@ def test_distractions_never_change_geometry_or_dynamics_but_recolour_road_and_ve
 
 def test_without_road_overlays_the_task_pixels_are_the_clean_ones():
     clean, scenery_only = (
-        make(None, render_mode="rgb_array"),
-        make("test", render_mode="rgb_array", road_overlays=False),
+        make(None, render_mode="rgb_array", render_size=84),
+        make("test", render_mode="rgb_array", road_overlays=False, render_size=84),
     )
     clean.reset(seed=4)
     scenery_only.reset(seed=4)
@@ -559,6 +593,9 @@ def test_episode_metrics_are_the_table2_columns_of_an_episode():
         ({"max_collision_steps": 0}, ValueError, "max_collision_steps"),
         ({"truck_fraction": 1.5}, ValueError, "truck_fraction"),
         ({"max_steering": 2.0}, ValueError, "pi/2"),
+        ({"size": 48, "frame_height": 48}, ValueError, "either size or frame_height / frame_width"),
+        ({"size": 0}, ValueError, "size"),
+        ({"render_size": 0}, ValueError, "render_size"),
     ],
 )
 def test_bad_configuration_is_named(kwargs, error, match):
