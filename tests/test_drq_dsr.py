@@ -470,3 +470,42 @@ def test_non_finite_loss_names_the_term_and_step():
     model = small_model(env=NanRewardEnv(size=24))
     with pytest.raises(FloatingPointError, match=r"'(critic_loss|dsr_\w+)'.*step 0"):
         model.learn(60)
+
+
+def test_a_window_longer_than_every_episode_is_refused_at_construction():
+    """reacher-easy lasts 1000 physics steps = 250 agent steps at action repeat 4: seq_len=300 would leave every
+    DSR term 0 (no window inside an episode), so it is refused, naming the episode length and the fix."""
+    import gymnasium as gym
+    from gymnasium.wrappers import TimeLimit
+
+    import envs  # noqa: F401 - registers the IDs
+
+    reacher = gym.make("DistractingDMC-reacher-easy-v0", size=48)
+    with pytest.raises(ValueError) as error:
+        small_model({"seq_len": 300}, env=reacher)
+    message = str(error.value)
+    assert "windows of 300" in message and "at most 250 agent steps" in message and "max_episode_steps" in message
+    assert "seq_len and reward_seq_len <= 250" in message and "action_repeat" in message  # the fixes
+    assert small_model({"seq_len": 250}, env=reacher).dsr_config.window_length == 250  # the longest that fits
+    with pytest.raises(ValueError, match="at most 6 agent steps .the TimeLimit"):  # a TimeLimit counts too
+        small_model({"seq_len": 3, "reward_seq_len": 8}, env=TimeLimit(PixelPointMassEnv(size=24), 6))
+    reacher.close()
+
+
+def test_a_run_without_any_window_inside_an_episode_warns_once_with_the_reason(monkeypatch):
+    """Episodes that end early where the env cannot say so (a task's failure): after NO_WINDOW_UPDATES updates
+    in a row without one window inside an episode, one warning says why the DSR loss is 0 and what to do."""
+
+    class EndsEarly(PixelPointMassEnv):
+        def step(self, action):
+            obs, reward, terminated, truncated, info = super().step(action)
+            return obs, reward, terminated or self._steps >= 3, truncated, info
+
+    monkeypatch.setattr(drq_dsr_module, "NO_WINDOW_UPDATES", 5)
+    model = small_model({"seq_len": 5}, env=EndsEarly(size=16), learning_starts=10, batch_size=4)
+    with pytest.warns(UserWarning, match="inside one episode") as caught:
+        model.learn(30)
+    messages = [str(w.message) for w in caught if "DrQDSR: none of the last" in str(w.message)]
+    assert len(messages) == 1  # once, though 20 updates had no window
+    assert "the longest in the replay buffer has 3 transitions" in messages[0] and "at most 3" in messages[0]
+    assert "plain DrQ" in messages[0]

@@ -19,6 +19,13 @@ from sb3_dsr.buffers import SequenceReplayBuffer
 from sb3_dsr.common.atomic import atomic_path
 from sb3_dsr.common.checks import TrainStats
 from sb3_dsr.common.memory import reuse_freed_memory
+from sb3_dsr.common.persistence import (
+    SAVED_BY_KEY,
+    algorithm_name,
+    check_replay_buffer,
+    check_saved_algorithm,
+    not_this_algorithm_error,
+)
 from sb3_dsr.drq.policies import CnnPolicy, DrQPolicy, check_image_observation_space
 
 SelfDrQ = TypeVar("SelfDrQ", bound="DrQ")
@@ -399,11 +406,41 @@ class DrQ(SAC):
         exclude: list[str] | None = None,
         include: list[str] | None = None,
     ) -> None:
+        setattr(self, SAVED_BY_KEY, algorithm_name(type(self)))  # saved in the zip's data: load names it
         if not isinstance(path, (str, pathlib.Path)):
             super().save(path, exclude=exclude, include=include)
             return
         with atomic_path(path, ".zip") as tmp:
             super().save(tmp, exclude=exclude, include=include)
+
+    @classmethod
+    def load(  # type: ignore[override]
+        cls: type[SelfDrQ],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: GymEnv | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs: Any,
+    ) -> SelfDrQ:
+        """SB3's ``load``; a zip that another algorithm saved is refused, naming it and the ``load`` to use."""
+        check_saved_algorithm(cls, path)
+        try:
+            return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
+        except KeyError as error:  # an older zip that does not name its algorithm, holding another one's state
+            raise not_this_algorithm_error(cls, path, error) from error
+
+    def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
+        """SB3's ``load_replay_buffer``; a buffer of another env count or shape is refused (the model's buffer is
+        kept), naming the buffer and the fix."""
+        own = self.replay_buffer
+        super().load_replay_buffer(path, truncate_last_traj)
+        try:
+            check_replay_buffer(self, self.replay_buffer, path)
+        except ValueError:
+            self.replay_buffer = own
+            raise
 
     def save_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
         if not isinstance(path, (str, pathlib.Path)):

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import copy
+import warnings
 from typing import Any, ClassVar
 
+import numpy as np
 import torch as th
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise
@@ -15,13 +17,17 @@ from stable_baselines3.common.utils import polyak_update
 from sb3_dsr.augmentations import random_shifts, shifted_copies
 from sb3_dsr.buffers import TransitionWindows
 from sb3_dsr.common.checks import TrainStats
+from sb3_dsr.common.persistence import episode_step_limit
 from sb3_dsr.drq.drq import DrQ
 from sb3_dsr.drq.policies import CnnPolicy, DrQActor, DrQPolicy
 from sb3_dsr.drq_dsr.config import DSRConfig
 from sb3_dsr.drq_dsr.heads import DSRHeads
 from sb3_dsr.drq_dsr.losses import adaptive_factor, compute_loss
 
-__all__ = ["DrQDSR"]
+__all__ = ["NO_WINDOW_UPDATES", "DrQDSR"]
+
+#: Consecutive updates without a single window inside one episode after which DrQDSR warns (once per model).
+NO_WINDOW_UPDATES = 100
 
 
 class DrQDSR(DrQ):
@@ -184,7 +190,47 @@ class DrQDSR(DrQ):
         encoder_kwargs["use_tanh"] = wanted
         self.policy_kwargs = {**self.policy_kwargs, "encoder_kwargs": encoder_kwargs}
 
+    def _check_window_fits_episodes(self) -> None:
+        """Refuse windows longer than the env's episodes (where their length is known): none would lie inside one
+        episode, every DSR term would be 0, and the run would be DrQ at DrQDSR's cost."""
+        known = episode_step_limit(self.env) if self.env is not None else None
+        window = self.dsr_config.window_length
+        if known is None or window <= known[0]:
+            return
+        limit, source = known
+        cfg = self.dsr_config
+        raise ValueError(
+            f"DrQDSR: dsr_kwargs asks for windows of {window} consecutive transitions (seq_len={cfg.seq_len}, "
+            f"reward_seq_len={cfg.reward_seq_len}), but an episode of this env lasts at most {limit} agent steps "
+            f"({source}): no window fits in an episode, so every DSR loss term would be 0 and the run would be "
+            f"plain DrQ at DrQDSR's cost. Use seq_len and reward_seq_len <= {limit}, or longer episodes (a smaller "
+            "action_repeat: a DistractingDMC episode is 1000 physics steps / action_repeat agent steps)."
+        )
+
+    def _note_windows(self, valid: th.Tensor, all_valid: bool) -> None:
+        """Warn once when :data:`NO_WINDOW_UPDATES` updates in a row had no window inside one episode."""
+        if all_valid or bool(valid.any()):
+            self._updates_without_window = 0
+            return
+        self._updates_without_window = getattr(self, "_updates_without_window", 0) + 1
+        if self._updates_without_window != NO_WINDOW_UPDATES or getattr(self, "_warned_no_window", False):
+            return
+        self._warned_no_window = True
+        ids = self.replay_buffer.episode_ids[: self.replay_buffer.size()]
+        longest = max(
+            (int(np.unique(column, return_counts=True)[1].max()) for column in ids.T if len(column)), default=0
+        )
+        warnings.warn(
+            f"DrQDSR: none of the last {NO_WINDOW_UPDATES} updates drew a window of "
+            f"{self.dsr_config.window_length} transitions inside one episode (train/dsr_valid_windows 0), so every "
+            "DSR loss term was 0 and the run trains as plain DrQ at DrQDSR's cost: the episodes are shorter than "
+            f"the window (the longest in the replay buffer has {longest} transitions). Lower dsr_kwargs' seq_len "
+            f"(and reward_seq_len) to at most {longest}, or make the episodes longer.",
+            stacklevel=2,
+        )
+
     def _setup_model(self) -> None:
+        self._check_window_fits_episodes()
         super()._setup_model()
         if not hasattr(self.replay_buffer, "sample_transition_windows"):
             raise TypeError(
@@ -278,6 +324,7 @@ class DrQDSR(DrQ):
         stats: TrainStats,
     ) -> th.Tensor:
         mask = None if bool(windows.valid.all()) else windows.valid
+        self._note_windows(windows.valid, all_valid=mask is None)
         loss, terms = compute_loss(
             self.dsr_heads,
             self.dsr_config,
