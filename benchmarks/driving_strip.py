@@ -45,7 +45,7 @@ def strip(seed: int, moments: list[int], scale: int) -> np.ndarray:
     for label, cfg in ROWS:
         cfg = dict(cfg)
         distraction_seed = cfg.pop("distraction_seed", None)
-        env = DrivingDistractedEnv(render_mode="rgb_array", **cfg)
+        env = DrivingDistractedEnv(render_mode="rgb_array", render_size=84, **cfg)  # render(): the 84-px observation
         options = {"distraction_seed": distraction_seed} if distraction_seed is not None else None
         env.reset(seed=seed, options=options)
         frames = {0: env.render()}

@@ -337,7 +337,7 @@ def test_summary_reports_the_last_evaluation_and_writes_curve_video_and_replay_c
     image = matplotlib.image.imread(directory / "learning_curve.png")
     assert image.ndim == 3 and image.shape[0] > 200 and image.shape[1] > 300
     frames = iio.imread(directory / "agent.gif", index=None)
-    assert frames.shape[0] == 101 and frames.shape[1:3] == (160, 160)  # reset + 100 steps, sharper than 48 px
+    assert frames.shape[0] == 101 and frames.shape[1:3] == (256, 256)  # reset + 100 steps, not the 48-px frames
     assert frames.std() > 5  # a picture, not a blank frame
     commands = [line.strip() for line in output.splitlines() if line.strip().startswith("python -m rl_zoo3.")]
     assert len(commands) == 2 and all("videos:'test'" in command for command in commands)
@@ -357,6 +357,23 @@ def test_enjoy_and_the_printed_record_video_command_replay_the_trained_agents(tr
     assert "Mean episode length: 125.00" in enjoy_output
     videos = list((run_dir(root, "drq") / "videos").glob("*.mp4"))
     assert len(videos) == 1 and videos[0].stat().st_size > 1000
+    import av
+
+    with av.open(str(videos[0])) as container:  # the 48-pixel agent at a size a person can watch
+        stream = container.streams.video[0]
+        assert (stream.width, stream.height) == (256, 256)
+
+
+def test_resume_of_a_finished_run_says_it_is_complete_and_changes_nothing(trained, capsys):
+    from sb3_dsr.zoo.cli import main
+
+    directory = run_dir(trained["root"], "drq")
+    before = {path: path.stat().st_mtime_ns for path in directory.rglob("*")}
+    assert main(["resume", str(directory)]) == 0
+    printed = capsys.readouterr().out
+    assert f"is complete ({N_STEPS} of {N_STEPS} steps)" in printed and "nothing changed" in printed
+    assert f"python -m sb3_dsr.zoo summary {directory}" in printed
+    assert {path: path.stat().st_mtime_ns for path in directory.rglob("*")} == before  # no file written
 
 
 @pytest.mark.slow

@@ -37,10 +37,12 @@ from __future__ import annotations
 
 import importlib
 import inspect
+import json
 import os
 import re
 import sys
 import time
+import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -482,6 +484,13 @@ def resume(run_dir: str | os.PathLike, extra_args: list[str] | tuple[str, ...] =
     run_dir = Path(run_dir).resolve()
     run = read_run_file(run_dir)
     checkpoint = latest_checkpoint(run_dir)
+    done = _finished_steps(run_dir, run, checkpoint)
+    if done is not None:
+        print(
+            f"sb3-dsr: {run_dir} is complete ({done:,} of {int(run['n_timesteps']):,} steps): nothing to resume, "
+            f"nothing changed. Its results: python -m sb3_dsr.zoo summary {run_dir}"
+        )
+        return
     if checkpoint is None:
         raise ResumeError(
             f"{run_dir} has no complete checkpoint (checkpoint.json and the files it names): start the run "
@@ -500,6 +509,23 @@ def resume(run_dir: str | os.PathLike, extra_args: list[str] | tuple[str, ...] =
     launch = Launch(argv=tuple(argv), resume=ResumePoint(run_dir, checkpoint), summary=bool(run.get("summary")))
     os.chdir(run["cwd"])
     run_rl_zoo3("train", argv, launch)
+
+
+def _finished_steps(run_dir: Path, run: dict[str, Any], checkpoint: Any) -> int | None:
+    """The steps of a run that reached its total (its last checkpoint, or its final model, saved at the end),
+    else ``None``."""
+    total = int(run.get("n_timesteps") or 0)
+    if total <= 0:
+        return None
+    if checkpoint is not None and checkpoint.num_timesteps >= total:
+        return int(checkpoint.num_timesteps)
+    final = run_dir / f"{run.get('env')}.zip"
+    try:
+        with zipfile.ZipFile(final) as archive:
+            steps = int(json.loads(archive.read("data")).get("num_timesteps", 0))
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile):
+        return None
+    return steps if steps >= total else None
 
 
 # When this module is the one that imported rl_zoo3.exp_manager, the start-up hook's patch

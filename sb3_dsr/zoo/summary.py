@@ -183,7 +183,7 @@ def _record_video(
     """Play ``steps`` steps of one episode with deterministic actions, write them as a GIF; (return, steps)."""
     import imageio.v3 as iio
 
-    env = _make_env_for_video(env_id, kwargs, min_size=160)
+    env = _make_env_for_video(env_id, kwargs, min_size=256)  # a video a person can watch (the envs' default)
     try:
         obs, _ = env.reset(seed=seed)
         frames = [np.asarray(env.render())]
