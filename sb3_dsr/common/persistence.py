@@ -142,8 +142,10 @@ def check_replay_buffer(model: Any, buffer: Any, path: Any) -> None:
 
 
 def _attribute(env: Any, name: str) -> list[Any]:
+    """Every env's ``name``, or ``[]`` where some env lacks it (asked first: a SubprocVecEnv's worker would
+    die of the AttributeError)."""
     try:
-        return list(env.get_attr(name))
+        return list(env.get_attr(name)) if env.has_attr(name) else []
     except (AttributeError, NotImplementedError):
         return []
 
