@@ -434,12 +434,15 @@ class DrQ(SAC):
     def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
         """SB3's ``load_replay_buffer``; a buffer of another env count or shape is refused (the model's buffer is
         kept), naming the buffer and the fix."""
-        own = self.replay_buffer
+        own = getattr(self, "replay_buffer", None)
         super().load_replay_buffer(path, truncate_last_traj)
         try:
             check_replay_buffer(self, self.replay_buffer, path)
         except ValueError:
-            self.replay_buffer = own
+            if own is None:
+                del self.replay_buffer
+            else:
+                self.replay_buffer = own
             raise
 
     def save_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
