@@ -15,6 +15,8 @@ gen      the pre-registered generalisation grid (results/gen/PROTOCOL.md): 50K f
          finger-spin x 3 seeds x {drq, drq_dsr} if the pilot learns             four evaluation conditions
 update_order  reacher-easy x 3 seeds x {drq, drq_dsr, drq_dsr-joint}: does the   12K frames (3K agent steps),
          encoder update order move DrQDSR's latent with the video?             64x64, batch 32
+dmc_terms  reacher-easy x 3 seeds x drq_dsr-no_forward (use_forward=False),    as update_order
+         against update_order's drq and drq_dsr runs
 ======== ================================================================ ==========================
 
 Every run uses the project's hyperparameters (``hyperparams/<algo>.yml``, the paper's Table A1);
@@ -185,6 +187,7 @@ _UPDATE_ORDER_SHARED_PARAMS = ("-params", "batch_size:32", f"policy_kwargs:{UPDA
 UPDATE_ORDER_PARAMS = {
     None: _UPDATE_ORDER_SHARED_PARAMS,
     "joint": (*_UPDATE_ORDER_SHARED_PARAMS, "dsr_kwargs:dict(preset='paper', encoder_update='joint')"),
+    "no_forward": (*_UPDATE_ORDER_SHARED_PARAMS, "dsr_kwargs:dict(preset='paper', use_forward=False)"),
 }
 
 
@@ -209,6 +212,24 @@ def update_order_grid() -> list[RunSpec]:
                 )
             )
     return runs
+
+
+def dmc_terms_grid() -> list[RunSpec]:
+    """The toy_terms grid's passing ablation on DistractingDMC (results/dmc_terms/PROTOCOL.md): DrQDSR "paper"
+    with ``use_forward=False`` (variant ``no_forward``), reacher-easy, seeds 0-2, at the update_order grid's
+    settings exactly, so that grid's DrQ and "paper" runs are its references."""
+    return [
+        RunSpec(
+            "drq_dsr",
+            dmc_env("reacher-easy"),
+            seed,
+            n_timesteps=3_000,
+            save_freq=1_000,
+            args=(*UPDATE_ORDER_OVERRIDES, *UPDATE_ORDER_PARAMS["no_forward"]),
+            variant="no_forward",
+        )
+        for seed in SEEDS
+    ]
 
 
 #: The DMControl Generalization Benchmark comparison (issue 26): the backbone, DMC-GB's strong baseline and DSR.
@@ -340,6 +361,7 @@ GRIDS = {
     "dmcgb": dmcgb_grid,
     "gen": gen_grid,
     "update_order": update_order_grid,
+    "dmc_terms": dmc_terms_grid,
 }
 
 
