@@ -1,8 +1,8 @@
 """rl-zoo3's ``ExperimentManager`` with sb3-dsr's defaults, resumable checkpoints and end-of-run summary.
 
 :class:`DSRExperimentManager` subclasses ``rl_zoo3.exp_manager.ExperimentManager`` and overrides only public
-methods (``__init__``, ``read_hyperparameters``, ``create_callbacks``, ``setup_experiment``, ``learn``,
-``save_trained_model``), each of which calls rl-zoo3's own (except ``learn`` of a resumed run, which is
+methods (``__init__``, ``read_hyperparameters``, ``create_callbacks``, ``create_envs``, ``setup_experiment``,
+``learn``, ``save_trained_model``, ``objective``), each of which calls rl-zoo3's own (except ``learn`` of a resumed run, which is
 rl-zoo3's ``learn`` with the step count continued). For an algorithm that is not in
 :data:`~sb3_dsr.zoo.registration.ALGORITHMS` every override is a plain call of the parent, so the class
 can stand in for rl-zoo3's everywhere. For ours:
@@ -22,7 +22,9 @@ can stand in for rl-zoo3's everywhere. For ours:
 * the run file (:mod:`sb3_dsr.zoo.runs`) records how to resume the run; a :class:`Launch` with a
   ``resume`` point continues a killed run to the same total number of timesteps (:func:`resume` builds it
   from the run file);
-* a :class:`Launch` with ``summary=True`` ends the run with :func:`sb3_dsr.zoo.summary.summarize_run`.
+* a :class:`Launch` with ``summary=True`` ends the run with :func:`sb3_dsr.zoo.summary.summarize_run`;
+* ``-optimize``: each trial's sampler (:mod:`sb3_dsr.zoo.samplers`) learns the training env's episode length
+  (recorded as the trial's ``episode_steps`` attribute) and the YAML's ``dsr_kwargs``.
 
 How a run was launched is explicit: :meth:`DSRExperimentManager.with_launch` makes a subclass that carries a
 :class:`Launch` (the command line, the resume point, the summary switch), and :func:`run_rl_zoo3` runs
@@ -143,6 +145,7 @@ class RunSettings:
     yaml_extras: dict[str, Any] = field(default_factory=dict)
     eval_conditions: tuple[EvalCondition, ...] = ()
     eval_seed: int | None = None  # base of the evaluation reset seeds; None: rl-zoo3's unseeded evaluations
+    episode_steps: int | None = None  # of the training env, for -optimize's samplers (None: not known)
     started: float = field(default_factory=time.time)
 
 
@@ -319,6 +322,29 @@ class DSRExperimentManager(ExperimentManager):
                 empty = {"timesteps": [], "results": [], "ep_lengths": []}
                 eval_callback.load_state_dict(resume.checkpoint.eval_state or empty)
 
+    def create_envs(self, n_envs: int, eval_env: bool = False, no_log: bool = False) -> Any:
+        """rl-zoo3's; under ``-optimize`` the first training env also tells the samplers its episode length."""
+        env = super().create_envs(n_envs, eval_env=eval_env, no_log=no_log)
+        if self.sb3_dsr is not None and self.optimize_hyperparameters and not eval_env:
+            if self.sb3_dsr.episode_steps is None:
+                from sb3_dsr.zoo.samplers import episode_steps
+
+                self.sb3_dsr.episode_steps = episode_steps(env)
+        return env
+
+    def objective(self, trial: Any) -> float:
+        """rl-zoo3's trial, its sampler given the episode length and the YAML's ``dsr_kwargs``
+        (:func:`sb3_dsr.zoo.samplers.search_context`)."""
+        if self.sb3_dsr is None:
+            return super().objective(trial)
+        from sb3_dsr.zoo.samplers import search_context
+
+        steps = self.sb3_dsr.episode_steps
+        if steps is not None:
+            trial.set_user_attr("episode_steps", steps)
+        with search_context(episode_steps=steps, dsr_kwargs=self._hyperparams.get("dsr_kwargs")):
+            return super().objective(trial)
+
     def setup_experiment(self) -> Any:
         """rl-zoo3's; a resumed run first gets its directory back to the checkpoint, and a continued run
         (``-i`` or resume) also loads the replay buffer of its checkpoint. Writes the run file."""
@@ -449,9 +475,13 @@ def run_rl_zoo3(command: str, argv: Sequence[str], launch: Launch | None = None)
     """
     if command not in ENTRY_POINTS:
         raise ValueError(f"{command!r} is not an rl-zoo3 command sb3-dsr runs: use one of {sorted(ENTRY_POINTS)}.")
+    import rl_zoo3.hyperparams_opt
     import rl_zoo3.utils
 
+    from sb3_dsr.zoo.samplers import register_samplers
+
     register_algorithms(rl_zoo3.utils.ALGOS)
+    register_samplers(rl_zoo3.hyperparams_opt.HYPERPARAMS_SAMPLER, rl_zoo3.hyperparams_opt.HYPERPARAMS_CONVERTER)
     register_envs()
     module_name, function_name = ENTRY_POINTS[command].split(":")
     module = importlib.import_module(module_name)

@@ -28,6 +28,7 @@ __all__ = ["PTH_CONTENTS", "PTH_NAME", "TARGETS", "RLZooFinder", "install", "ins
 TARGETS = {
     "rl_zoo3.utils": "sb3_dsr.zoo.patches:patch_rl_zoo3_utils",
     "rl_zoo3.exp_manager": "sb3_dsr.zoo.patches:patch_rl_zoo3_exp_manager",
+    "rl_zoo3.hyperparams_opt": "sb3_dsr.zoo.patches:patch_rl_zoo3_hyperparams_opt",
 }
 #: The file name of the start-up line in site-packages, and its contents (``sb3_dsr_zoo.pth`` in the repository).
 PTH_NAME = "sb3_dsr_zoo.pth"

@@ -1,4 +1,4 @@
-"""The start-up hook's two changes to rl-zoo3, the only changes sb3-dsr makes to it.
+"""The start-up hook's three changes to rl-zoo3, the only changes sb3-dsr makes to it.
 
 :mod:`sb3_dsr.zoo.hook` runs these when rl-zoo3's modules are imported (its :data:`~sb3_dsr.zoo.hook.TARGETS`):
 
@@ -7,7 +7,9 @@
   public ``--gym-packages envs`` is not needed on the command line;
 * :func:`patch_rl_zoo3_exp_manager`: makes ``rl_zoo3.exp_manager.ExperimentManager`` name
   :class:`~sb3_dsr.zoo.experiment.DSRExperimentManager`, a subclass that behaves exactly as rl-zoo3's class
-  for every other algorithm. No method of rl-zoo3's own class is replaced.
+  for every other algorithm. No method of rl-zoo3's own class is replaced;
+* :func:`patch_rl_zoo3_hyperparams_opt`: adds our Optuna samplers (:mod:`sb3_dsr.zoo.samplers`) to
+  ``rl_zoo3.hyperparams_opt.HYPERPARAMS_SAMPLER`` and ``HYPERPARAMS_CONVERTER``, which ``-optimize`` reads.
 
 They live here, above both :mod:`sb3_dsr.zoo.registration` (the tables) and :mod:`sb3_dsr.zoo.experiment` (the
 class), so that neither of those imports the other's dependents.
@@ -20,7 +22,7 @@ from typing import Any
 
 from sb3_dsr.zoo.registration import register_algorithms, register_envs
 
-__all__ = ["patch_rl_zoo3_exp_manager", "patch_rl_zoo3_utils"]
+__all__ = ["patch_rl_zoo3_exp_manager", "patch_rl_zoo3_hyperparams_opt", "patch_rl_zoo3_utils"]
 
 
 def patch_rl_zoo3_utils(module: Any) -> None:
@@ -42,3 +44,10 @@ def patch_rl_zoo3_exp_manager(module: Any) -> None:
 
     if module.ExperimentManager is not DSRExperimentManager:
         module.ExperimentManager = DSRExperimentManager
+
+
+def patch_rl_zoo3_hyperparams_opt(module: Any) -> None:
+    """The hook's change to ``rl_zoo3.hyperparams_opt``: our algorithms get Optuna samplers and converters."""
+    from sb3_dsr.zoo.samplers import register_samplers
+
+    register_samplers(module.HYPERPARAMS_SAMPLER, module.HYPERPARAMS_CONVERTER)
