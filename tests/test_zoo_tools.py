@@ -101,6 +101,13 @@ def test_sampled_values_convert_back_from_the_trial_and_stay_in_the_search_space
             assert "dsr_kwargs" not in sampled
 
 
+def test_docs_list_the_search_space_as_the_samplers_sample_it():
+    text = (Path(__file__).resolve().parents[1] / "docs" / "experiments.md").read_text()
+    for part, params in SEARCH_SPACE.items():
+        row = "; ".join(f"`{param.name}` {param.describe()}" for param in params)
+        assert f" | {row} |" in text, f"docs/experiments.md lacks the {part} row of the search space: {row}"
+
+
 def test_dsr_sequence_length_is_capped_by_the_table_and_refused_for_one_step_episodes():
     study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
     seen = set()
