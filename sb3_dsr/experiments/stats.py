@@ -33,9 +33,10 @@ Small pure functions on arrays of per-seed scores (one number per run, e.g. its 
   little less power at equal spreads (the simulation prints how much).
 
 Why not rliable itself: rliable 1.2's ``rliable.library`` (its bootstrap) imports ``arch``, whose 7.x fails to
-import under pandas 3 and whose 8.x rejects rliable's ``random_state`` argument, so here the definitions are
-implemented with numpy and scipy and tested against hand-built cases and against ``rliable.metrics`` (which
-imports without ``arch``).
+import under pandas 3 and whose 8.x rejects rliable's ``random_state`` argument (constraints.txt pins pandas 2.3
+and arch 7.2, for rl-zoo3's plots, but the package allows pandas 3), so here the definitions are implemented
+with numpy and scipy and tested against hand-built cases and against ``rliable.metrics`` (which imports without
+``arch``).
 """
 
 from __future__ import annotations
