@@ -35,9 +35,9 @@ test: $(STAMP)
 test-fast: $(STAMP)
 	$(PYTHON) -m pytest -q $(PYTEST_PARALLEL) --durations=10 -m "not slow" tests
 
-# The rl-zoo3 and runner tests (train, enjoy, record_video, resume) again under the oldest rl-zoo3 that setup.cfg
-# allows (the newest is what `make test` gets), less the evidence-step and Table 1 tests (their runs take the
-# same rl-zoo3 path as the runner tests'; what they add is our code):
+# The rl-zoo3 and runner tests (train, enjoy, record_video, resume, -optimize, plots) again under the oldest
+# rl-zoo3 that setup.cfg allows (the newest is what `make test` gets), less the evidence-step and Table 1 tests
+# (their runs take the same rl-zoo3 path as the runner tests'; what they add is our code):
 # that version goes into its own folder, put before site-packages on PYTHONPATH; nothing else changes.
 ZOO_OLDEST ?= 2.8.0
 ZOO_OLDEST_DIR ?= .cache/rl-zoo3-$(ZOO_OLDEST)
@@ -45,8 +45,8 @@ ZOO_OLDEST_PATH = PYTHONPATH=$(CURDIR)/$(ZOO_OLDEST_DIR)$(if $(PYTHONPATH),:$(PY
 test-zoo-oldest: $(STAMP)
 	test -f $(ZOO_OLDEST_DIR)/rl_zoo3/__init__.py || $(PYTHON) -m pip install -q --no-deps --target $(ZOO_OLDEST_DIR) rl-zoo3==$(ZOO_OLDEST)
 	$(ZOO_OLDEST_PATH) $(PYTHON) -c "import importlib.metadata as m, rl_zoo3; assert m.version('rl-zoo3') == '$(ZOO_OLDEST)', m.version('rl-zoo3'); print('rl-zoo3', m.version('rl-zoo3'), 'from', rl_zoo3.__file__)"
-	$(ZOO_OLDEST_PATH) $(PYTHON) -m pytest -q $(PYTEST_PARALLEL) --durations=5 tests/test_zoo.py tests/test_runner.py \
-		-k "not evidence_step and not table1"
+	$(ZOO_OLDEST_PATH) $(PYTHON) -m pytest -q $(PYTEST_PARALLEL) --durations=5 tests/test_zoo.py tests/test_zoo_tools.py \
+		tests/test_runner.py -k "not evidence_step and not table1"
 
 lint: $(STAMP)
 	$(PYTHON) -m ruff check sb3_dsr envs tests benchmarks
