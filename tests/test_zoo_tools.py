@@ -16,17 +16,15 @@ import subprocess
 import sys
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import optuna
 import pandas as pd
 import pytest
-from stable_baselines3.common.vec_env import DummyVecEnv
 
 import envs  # noqa: F401  (registers the IDs)
 from sb3_dsr import DSRConfig
 from sb3_dsr.zoo import ALGORITHMS
-from sb3_dsr.zoo.samplers import CONVERTERS, SAMPLERS, SEARCH_SPACE, SEQ_LEN_MAX, SPACES, episode_steps, search_context
+from sb3_dsr.zoo.samplers import CONVERTERS, SAMPLERS, SEARCH_SPACE, SEQ_LEN_MAX, SPACES, search_context
 
 ENV_ID = "DistractingDMC-reacher-easy-v0"
 EPISODE_STEPS = 1000 // 8
@@ -119,17 +117,6 @@ def test_dsr_sequence_length_is_capped_by_the_table_and_refused_for_one_step_epi
     assert seen == set(range(2, SEQ_LEN_MAX + 1))
     with search_context(episode_steps=1), pytest.raises(ValueError, match="seq_len"):
         SAMPLERS["drq_dsr"](optuna.create_study().ask(), 1, 1, {})
-
-
-def test_episode_steps_is_read_from_the_envs():
-    env = DummyVecEnv([lambda: gym.make(ENV_ID, size=48, action_repeat=8)])
-    try:
-        assert episode_steps(env) == EPISODE_STEPS
-    finally:
-        env.close()
-    pendulum = DummyVecEnv([lambda: gym.make("Pendulum-v1")])  # a registered time limit
-    assert episode_steps(pendulum) == 200
-    pendulum.close()
 
 
 # ------------------------------------------------------------------------------------------------ -optimize

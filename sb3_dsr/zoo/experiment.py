@@ -327,9 +327,10 @@ class DSRExperimentManager(ExperimentManager):
         env = super().create_envs(n_envs, eval_env=eval_env, no_log=no_log)
         if self.sb3_dsr is not None and self.optimize_hyperparameters and not eval_env:
             if self.sb3_dsr.episode_steps is None:
-                from sb3_dsr.zoo.samplers import episode_steps
+                from sb3_dsr.common.persistence import episode_step_limit
 
-                self.sb3_dsr.episode_steps = episode_steps(env)
+                limit = episode_step_limit(env)  # the env's max_episode_steps or its TimeLimit
+                self.sb3_dsr.episode_steps = None if limit is None else limit[0]
         return env
 
     def objective(self, trial: Any) -> float:

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import math
 from collections.abc import Callable, Iterator, Mapping
 from contextvars import ContextVar
 from typing import Any
@@ -36,7 +35,6 @@ __all__ = [
     "convert_params",
     "sample_params",
     "SearchContext",
-    "episode_steps",
     "register_samplers",
     "search_context",
 ]
@@ -159,35 +157,6 @@ def search_context(episode_steps: int | None = None, dsr_kwargs: Any = None) -> 
         yield context
     finally:
         _CONTEXT.reset(token)
-
-
-def episode_steps(vec_env: Any) -> int | None:
-    """Agent steps per episode of the first env of ``vec_env``, or None when it does not say.
-
-    Read from, in order: a time limit of the registration (``spec.max_episode_steps``), the env's
-    ``max_episode_steps`` (DrivingDistracted) or ``episode_steps`` (the toy env), and for a dm_control task
-    (DistractingDMC) its step limit divided by ``action_repeat``, rounded up.
-    """
-
-    def attribute(name: str) -> Any:
-        try:
-            return vec_env.get_attr(name, indices=[0])[0]
-        except AttributeError:
-            return None
-
-    spec = attribute("spec")
-    limit = getattr(spec, "max_episode_steps", None)
-    if isinstance(limit, int) and limit > 0:
-        return limit
-    for name in ("max_episode_steps", "episode_steps"):
-        value = attribute(name)
-        if isinstance(value, int) and not isinstance(value, bool) and value > 0:
-            return value
-    step_limit = getattr(attribute("_env"), "_step_limit", None)  # dm_control's control.Environment
-    repeat = attribute("action_repeat")
-    if isinstance(step_limit, (int, float)) and math.isfinite(step_limit) and isinstance(repeat, int) and repeat > 0:
-        return math.ceil(step_limit / repeat)
-    return None
 
 
 def _seq_len_max(steps: int | None) -> int:
