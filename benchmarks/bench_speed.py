@@ -16,7 +16,7 @@ FLOPs of one step (counted by torch's FlopCounterMode from the layer shapes of t
 the achieved GFLOP/s; then the encoder alone, as a share of the measured bf16 and fp32 GEMM peak, and the
 ratios the project's targets are about. The CPU load is printed before and after.
 
-Our algorithms switch glibc's malloc to keep freed memory when they train on a CPU (sb3_dsr/common/memory.py);
+Our algorithms switch glibc's malloc to keep freed memory when they train on a CPU (sb3_dsr/common/cpu_fast.py);
 stock SAC and the authors' pattern run with glibc's default, as they would in their own processes: the setting
 is switched before each variant's round (with one untimed step after each switch).
 
@@ -52,11 +52,14 @@ from sb3_dsr import DrQ, DrQDSR
 from sb3_dsr.drq.policies import PixelEncoder, resolve_autocast_dtype
 
 try:
-    from sb3_dsr.common.memory import set_malloc_reuse
-except ImportError:  # an older checkout of this repository (for "before" figures): malloc is left as it is
+    from sb3_dsr.common.cpu_fast import set_malloc_reuse
+except ImportError:  # an older checkout of this repository (for "before" figures)
+    try:
+        from sb3_dsr.common.memory import set_malloc_reuse
+    except ImportError:  # older still: malloc is left as it is
 
-    def set_malloc_reuse(enabled: bool) -> bool:
-        return False
+        def set_malloc_reuse(enabled: bool) -> bool:
+            return False
 
 
 def _encoder_kwargs(**kwargs: object) -> dict[str, object]:
@@ -332,7 +335,7 @@ def main() -> None:
     seconds: dict[str, list[float]] = {name: [] for name in steps}
     for _ in range(args.rounds):
         for name, step in steps.items():
-            set_malloc_reuse(ours[name])  # DrQ's train() switches it on; stock SAC and the authors' code do not
+            set_malloc_reuse(ours[name])  # sb3-dsr's zoo runs switch it on; stock SAC and the authors' code do not
             step()  # one untimed step after the switch, so that neither setting inherits the other's heap
             start = time.perf_counter()
             for _ in range(args.steps):

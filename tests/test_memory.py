@@ -1,4 +1,4 @@
-"""reuse_freed_memory (sb3_dsr/common/memory.py): large blocks come from the heap and stay there once freed."""
+"""reuse_freed_memory (sb3_dsr/common/cpu_fast.py): large blocks come from the heap and stay there once freed."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 
 PROBE = r"""
 import ctypes, numpy as np
-from sb3_dsr.common.memory import reuse_freed_memory
+from sb3_dsr.common.cpu_fast import reuse_freed_memory
 
 class MallInfo2(ctypes.Structure):
     _fields_ = [(name, ctypes.c_size_t) for name in

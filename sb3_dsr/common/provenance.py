@@ -19,7 +19,7 @@ from typing import Any
 
 import torch as th
 
-from sb3_dsr.drq.policies import cpu_has_native_bf16
+from sb3_dsr.common.cpu_fast import cpu_has_native_bf16
 
 
 @cache

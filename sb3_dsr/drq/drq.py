@@ -18,7 +18,6 @@ from sb3_dsr.augmentations import shifted_copies
 from sb3_dsr.buffers import SequenceReplayBuffer
 from sb3_dsr.common.atomic import atomic_path
 from sb3_dsr.common.checks import TrainStats
-from sb3_dsr.common.memory import reuse_freed_memory
 from sb3_dsr.drq.policies import CnnPolicy, DrQPolicy, check_image_observation_space
 
 SelfDrQ = TypeVar("SelfDrQ", bound="DrQ")
@@ -312,8 +311,6 @@ class DrQ(SAC):
 
     def _begin_train(self) -> TrainStats:
         """What every ``train()`` call starts with: training mode, learning rates, the loss bookkeeping."""
-        if self.device.type == "cpu":
-            reuse_freed_memory()  # large per-step tensors without page faults (sb3_dsr/common/memory.py)
         self.policy.set_training_mode(True)
         self._update_learning_rate(self._optimizers())
         return TrainStats(type(self).__name__)

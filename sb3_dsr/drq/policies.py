@@ -9,7 +9,6 @@ from __future__ import annotations
 import copy
 import io
 import pathlib
-from functools import cache
 from typing import Any
 
 import numpy as np
@@ -23,25 +22,19 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 from torch.nn import functional as F
 
+from sb3_dsr.common import cpu_fast
 from sb3_dsr.common.atomic import atomic_path
+from sb3_dsr.common.cpu_fast import conv_relu, cpu_has_native_bf16
 
 PRECISIONS = ("auto", "fp32", "bf16")
-
-
-@cache
-def cpu_has_native_bf16() -> bool:
-    """True where oneDNN runs bf16 convolutions natively (AMX or AVX512-BF16)."""
-    try:
-        return bool(th.ops.mkldnn._is_mkldnn_bf16_supported())
-    except (AttributeError, RuntimeError):
-        return False
 
 
 def resolve_autocast_dtype(precision: str, device: th.device) -> th.dtype | None:
     """The autocast dtype for ``precision`` on ``device``, or None for plain fp32.
 
     ``"auto"`` picks bf16 where the hardware runs it natively (CPU with AMX/AVX512-BF16, CUDA with
-    bf16 support) because it measured faster there (see ``make bench-speed``), and fp32 elsewhere.
+    bf16 support) because it measured faster there (see ``make bench-speed``), and fp32 elsewhere; on CPU only
+    while the CPU fast path is on (:mod:`sb3_dsr.common.cpu_fast`, ``SB3_DSR_CPU_FAST_PATH=0`` switches it off).
     """
     if precision not in PRECISIONS:
         raise ValueError(f"Unknown precision {precision!r}: choose one of {PRECISIONS}")
@@ -52,7 +45,7 @@ def resolve_autocast_dtype(precision: str, device: th.device) -> th.dtype | None
     if device.type == "cuda":
         return th.bfloat16 if th.cuda.is_bf16_supported() else None
     if device.type == "cpu":
-        return th.bfloat16 if cpu_has_native_bf16() else None
+        return th.bfloat16 if cpu_fast.enabled() and cpu_has_native_bf16() else None
     return None
 
 
@@ -66,48 +59,6 @@ def orthogonal_init(module: nn.Module) -> None:
         nn.init.orthogonal_(module.weight.data, nn.init.calculate_gain("relu"))
         if module.bias is not None:
             module.bias.data.zero_()
-
-
-@cache
-def _mkldnn_conv_relu_available() -> bool:
-    """Whether this torch build has oneDNN's fused convolution + ReLU (the op torch.compile uses on CPU)."""
-    return hasattr(th.ops.mkldnn, "_convolution_pointwise") and th.backends.mkldnn.is_available()
-
-
-class _ConvReLU(th.autograd.Function):
-    """ReLU(conv(x)) with the ReLU fused into oneDNN's convolution (CPU).
-
-    The fused forward saves one pass over the activations (the largest tensors of the step); the backward is
-    the standard one: the ReLU mask from the saved output, then the convolution's backward.
-    """
-
-    @staticmethod
-    def forward(ctx: Any, x: th.Tensor, weight: th.Tensor, bias: th.Tensor, stride: int) -> th.Tensor:
-        out = th.ops.mkldnn._convolution_pointwise(
-            x, weight, bias, [0, 0], [stride, stride], [1, 1], 1, "relu", [None], ""
-        )
-        ctx.stride = stride
-        ctx.save_for_backward(x, weight, out)
-        return out
-
-    @staticmethod
-    def backward(ctx: Any, grad_out: th.Tensor) -> tuple[th.Tensor | None, ...]:
-        x, weight, out = ctx.saved_tensors
-        grad_pre = th.ops.aten.threshold_backward(grad_out, out, 0)
-        grad_x, grad_w, grad_b = th.ops.aten.convolution_backward(
-            grad_pre,
-            x,
-            weight,
-            [weight.shape[0]],
-            [ctx.stride, ctx.stride],
-            [0, 0],
-            [1, 1],
-            False,
-            [0, 0],
-            1,
-            [ctx.needs_input_grad[0], ctx.needs_input_grad[1], ctx.needs_input_grad[2]],
-        )
-        return grad_x, grad_w, grad_b, None
 
 
 class PixelEncoder(BaseFeaturesExtractor):
@@ -130,8 +81,9 @@ class PixelEncoder(BaseFeaturesExtractor):
     :param precision: "auto" (bf16 autocast where the hardware has it, else fp32), "fp32" or "bf16".
         Only the convolutions and the projection run in bf16; LayerNorm and the output are fp32.
     :param channels_last: keep convolution weights and activations in NHWC layout (faster with oneDNN and cuDNN).
-    :param fused_conv_relu: on CPU with channels_last, fuse each ReLU into its convolution (oneDNN post-op);
-        ``False`` runs them as two operations. Both compute the same function.
+    :param fused_conv_relu: on CPU with channels_last, fuse each ReLU into its convolution (oneDNN post-op,
+        :func:`sb3_dsr.common.cpu_fast.conv_relu`) while the CPU fast path is on; ``False`` runs them as two
+        operations. Both compute the same function.
     """
 
     def __init__(
@@ -181,12 +133,6 @@ class PixelEncoder(BaseFeaturesExtractor):
         memory_format = th.channels_last if self.channels_last else th.contiguous_format
         return observations.to(dtype=dtype, memory_format=memory_format)
 
-    def _use_fused(self, x: th.Tensor) -> bool:
-        if not (self.fused_conv_relu and self.channels_last and x.device.type == "cpu"):
-            return False
-        # oneDNN's fused op has no bf16 kernel without AVX-512 (it raises); plain convolutions emulate bf16 there.
-        return _mkldnn_conv_relu_available() and (x.dtype != th.bfloat16 or cpu_has_native_bf16())
-
     def feature_map(self, observations: th.Tensor, n_layers: int | None = None) -> th.Tensor:
         """The last convolution's activations (B, C', H', W') in the compute dtype.
 
@@ -196,17 +142,14 @@ class PixelEncoder(BaseFeaturesExtractor):
         """
         dtype = self.compute_dtype(observations.device)
         x = self.scale_input(observations, dtype)
-        fused = self._use_fused(x)
+        fuse = self.fused_conv_relu and self.channels_last
         for i, conv in enumerate(self.conv_layers[:n_layers]):
             weight = conv.weight.to(dtype)
             if i == 0 and observations.dtype == th.uint8:
                 weight = weight * (1.0 / 255.0)
             bias = conv.bias.to(dtype)
             stride = conv.stride[0]
-            if fused:
-                x = _ConvReLU.apply(x, weight, bias, stride)
-            else:
-                x = F.conv2d(x, weight, bias, stride).relu_()
+            x = conv_relu(x, weight, bias, stride, fuse=fuse)
         return x
 
     def forward(self, observations: th.Tensor) -> th.Tensor:

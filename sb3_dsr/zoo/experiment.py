@@ -49,6 +49,7 @@ from typing import Any, ClassVar
 import rl_zoo3.exp_manager as zoo_exp_manager
 from rl_zoo3.exp_manager import ExperimentManager
 
+from sb3_dsr.common.cpu_fast import reuse_freed_memory
 from sb3_dsr.common.provenance import machine_record
 from sb3_dsr.zoo.conditions import DEFAULT_EVAL_SEED, EvalCondition, layered_kwargs, parse_eval_conditions
 from sb3_dsr.zoo.registration import (
@@ -340,7 +341,12 @@ class DSRExperimentManager(ExperimentManager):
 
     def learn(self, model: Any) -> None:
         """rl-zoo3's; a resumed run continues its step count (SB3's ``reset_num_timesteps=False``), so it ends
-        at the same total as an uninterrupted run and its checkpoints and evaluations keep their step numbers."""
+        at the same total as an uninterrupted run and its checkpoints and evaluations keep their step numbers.
+
+        A run of an sb3-dsr algorithm on CPU owns its process, so it opts in to glibc's malloc keeping freed
+        memory (:func:`sb3_dsr.common.cpu_fast.reuse_freed_memory`; ``SB3_DSR_MALLOC_TUNING=0`` opts out)."""
+        if self.sb3_dsr is not None and model.device.type == "cpu":
+            reuse_freed_memory()
         if self.sb3_dsr is None or self.sb3_dsr.launch.resume is None:
             return super().learn(model)
         # rl-zoo3's learn() (2.8, 2.9) with the step count continued: it cannot pass reset_num_timesteps, and the

@@ -1,0 +1,198 @@
+"""The CPU fast path, in one module with one switch: bf16 where the CPU has it, oneDNN's fused convolution + ReLU,
+and (opt-in) glibc's malloc keeping freed memory.
+
+Everything here is an optimisation of the plain path, which computes the same function with public torch ops
+(``F.conv2d(...).relu_()`` in fp32); ``tests/test_cpu_fast.py`` runs both side by side.
+
+* :func:`cpu_has_native_bf16`: the probe behind ``precision="auto"`` (bf16 where oneDNN runs it natively, AMX or
+  AVX512-BF16, where it measured faster: docs/speed.md);
+* :func:`conv_relu`: ``ReLU(conv(x))``, with the ReLU fused into oneDNN's convolution on CPU (:class:`ConvReLU`,
+  a custom autograd function over oneDNN's ``_convolution_pointwise``, the op torch.compile uses on CPU; the
+  fused forward saves one pass over the activations, the largest tensors of the step);
+* :func:`reuse_freed_memory`: an explicit, process-wide opt-in (see below). The algorithms never call it; the
+  rl-zoo3 runs of :mod:`sb3_dsr.zoo` do, since they own their process.
+
+**The switch.** ``SB3_DSR_CPU_FAST_PATH=0`` in the environment (read at import), or :func:`set_enabled`
+``(False)``, turns the first two off: ``precision="auto"`` then resolves to fp32 on CPU and every convolution
+runs unfused. It is read when an encoder first runs on a device (the encoder caches its compute dtype). On CUDA
+the switch changes nothing (bf16 there follows ``torch.cuda.is_bf16_supported()``).
+
+**Malloc.** A training step allocates and frees tensors of tens of megabytes (activations, their gradients,
+shifted image batches). glibc serves allocations above its mmap threshold (at most 32 MB) with fresh ``mmap``
+pages and returns them on ``free``, so every step faults in and zeroes the same memory again; on a virtual
+machine that costs more than the arithmetic of the elementwise passes (measured with
+``benchmarks/bench_speed.py``: docs/speed.md). :func:`reuse_freed_memory` sets glibc's malloc to serve large
+blocks from the heap and keep what is freed (``M_MMAP_MAX = 0``, a trim threshold of 2 GiB), as CUDA's caching
+allocator keeps GPU memory; the process's resident memory then stays at its peak instead of shrinking between
+steps. It is process-wide, so a library does not decide it: call it once in your own training script
+(``from sb3_dsr.common.cpu_fast import reuse_freed_memory; reuse_freed_memory()``). ``python -m sb3_dsr.zoo``
+and ``python -m rl_zoo3.train`` runs of the sb3-dsr algorithms call it on CPU; ``SB3_DSR_MALLOC_TUNING=0``
+leaves malloc alone there (or use jemalloc/tcmalloc through ``LD_PRELOAD``, which does the same job).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import os
+import sys
+from functools import cache
+from typing import Any
+
+import torch as th
+from torch.nn import functional as F
+
+__all__ = [
+    "ConvReLU",
+    "conv_relu",
+    "cpu_has_native_bf16",
+    "enabled",
+    "fused_conv_relu_available",
+    "reuse_freed_memory",
+    "set_enabled",
+    "set_malloc_reuse",
+]
+
+_OFF = ("0", "false", "no", "off")
+_enabled = os.environ.get("SB3_DSR_CPU_FAST_PATH", "1").strip().lower() not in _OFF
+
+
+def enabled() -> bool:
+    """Whether the CPU fast path (native bf16 for ``precision="auto"``, fused convolution + ReLU) is on."""
+    return _enabled
+
+
+def set_enabled(flag: bool) -> bool:
+    """Switch the CPU fast path on or off for encoders that have not run yet; returns the previous setting."""
+    global _enabled
+    previous, _enabled = _enabled, bool(flag)
+    return previous
+
+
+@cache
+def _native_bf16() -> bool:
+    try:
+        return bool(th.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):
+        return False
+
+
+def cpu_has_native_bf16() -> bool:
+    """True where oneDNN runs bf16 convolutions natively (AMX or AVX512-BF16). A property of the machine, not of
+    the switch (provenance records it as such)."""
+    return _native_bf16()
+
+
+@cache
+def fused_conv_relu_available() -> bool:
+    """Whether this torch build has oneDNN's fused convolution + ReLU (the op torch.compile uses on CPU)."""
+    return hasattr(th.ops.mkldnn, "_convolution_pointwise") and th.backends.mkldnn.is_available()
+
+
+class ConvReLU(th.autograd.Function):
+    """ReLU(conv(x)) with the ReLU fused into oneDNN's convolution (CPU; no padding, no dilation, one group).
+
+    The fused forward saves one pass over the activations; the backward is the standard one: the ReLU mask from
+    the saved output, then the convolution's backward.
+    """
+
+    @staticmethod
+    def forward(ctx: Any, x: th.Tensor, weight: th.Tensor, bias: th.Tensor, stride: int) -> th.Tensor:
+        out = th.ops.mkldnn._convolution_pointwise(
+            x, weight, bias, [0, 0], [stride, stride], [1, 1], 1, "relu", [None], ""
+        )
+        ctx.stride = stride
+        ctx.save_for_backward(x, weight, out)
+        return out
+
+    @staticmethod
+    def backward(ctx: Any, grad_out: th.Tensor) -> tuple[th.Tensor | None, ...]:
+        x, weight, out = ctx.saved_tensors
+        grad_pre = th.ops.aten.threshold_backward(grad_out, out, 0)
+        grad_x, grad_w, grad_b = th.ops.aten.convolution_backward(
+            grad_pre,
+            x,
+            weight,
+            [weight.shape[0]],
+            [ctx.stride, ctx.stride],
+            [0, 0],
+            [1, 1],
+            False,
+            [0, 0],
+            1,
+            [ctx.needs_input_grad[0], ctx.needs_input_grad[1], ctx.needs_input_grad[2]],
+        )
+        return grad_x, grad_w, grad_b, None
+
+
+def can_fuse(x: th.Tensor) -> bool:
+    """Whether :func:`conv_relu` fuses on ``x``: the switch is on, ``x`` is a channels_last CPU tensor, the op
+    exists, and (for bf16) the CPU runs bf16 natively (oneDNN's fused op has no bf16 kernel without AVX-512: it
+    raises; plain convolutions emulate bf16 there)."""
+    return (
+        _enabled
+        and x.device.type == "cpu"
+        and x.is_contiguous(memory_format=th.channels_last)
+        and fused_conv_relu_available()
+        and (x.dtype != th.bfloat16 or cpu_has_native_bf16())
+    )
+
+
+def conv_relu(x: th.Tensor, weight: th.Tensor, bias: th.Tensor, stride: int, fuse: bool = True) -> th.Tensor:
+    """``ReLU(conv2d(x, weight, bias, stride))`` (no padding): fused (:class:`ConvReLU`) where :func:`can_fuse`
+    and ``fuse``, else the plain path."""
+    if fuse and can_fuse(x):
+        return ConvReLU.apply(x, weight, bias, stride)
+    return F.conv2d(x, weight, bias, stride).relu_()
+
+
+# --- malloc (opt-in) ---
+
+_M_TRIM_THRESHOLD = -1
+_M_MMAP_MAX = -4
+#: glibc's documented defaults (set explicitly, they also fix the thresholds that glibc would otherwise adapt).
+_GLIBC_DEFAULT_MMAP_MAX = 65536
+_GLIBC_DEFAULT_TRIM_THRESHOLD = 128 * 1024
+_applied: bool | None = None
+
+
+def _mallopt():  # noqa: ANN202
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):  # not glibc (musl has no mallopt)
+        return None
+    mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
+    return libc
+
+
+def set_malloc_reuse(enabled: bool) -> bool:
+    """Switch glibc's malloc between keeping freed memory (``True``) and its default behaviour (``False``, which
+    also returns free heap memory with ``malloc_trim``). For side-by-side benchmarks; returns whether it applied."""
+    libc = _mallopt()
+    if libc is None:
+        return False
+    if enabled:
+        return bool(libc.mallopt(_M_MMAP_MAX, 0)) and bool(libc.mallopt(_M_TRIM_THRESHOLD, 2**31 - 1))
+    applied = bool(libc.mallopt(_M_MMAP_MAX, _GLIBC_DEFAULT_MMAP_MAX))
+    applied = bool(libc.mallopt(_M_TRIM_THRESHOLD, _GLIBC_DEFAULT_TRIM_THRESHOLD)) and applied
+    libc.malloc_trim(0)
+    return applied
+
+
+def reuse_freed_memory() -> bool:
+    """Tune glibc's malloc to keep freed memory, process-wide (idempotent; an explicit opt-in, see the module's
+    docstring). Returns whether the setting is in effect.
+
+    Does nothing (returns False) off Linux/glibc, when ``SB3_DSR_MALLOC_TUNING=0``, or if ``mallopt`` refuses.
+    """
+    global _applied
+    if _applied is not None:
+        return _applied
+    _applied = False
+    if os.environ.get("SB3_DSR_MALLOC_TUNING", "1").strip().lower() in _OFF:
+        return False
+    _applied = set_malloc_reuse(True)
+    return _applied
