@@ -7,12 +7,17 @@
 * ``DrivingDistracted-v0``: highway-env driving with task-irrelevant visual noise (``envs.driving``).
 
 Registration is lazy: nothing heavy (dm_control, MuJoCo, highway-env) is imported until an environment is
-made.
+made. The packages come with sb3-dsr's ``envs`` extra (``pip install "sb3-dsr[envs]"``); without them
+``import envs`` raises :class:`sb3_dsr.extras.MissingExtraError`, naming the extra.
 """
 
 from __future__ import annotations
 
 from gymnasium.envs.registration import register, registry
+
+from sb3_dsr.extras import require_extra
+
+require_extra("envs", "import envs (the DistractingDMC-* and DrivingDistracted-v0 environments)")
 
 __all__ = ["DMC_TASKS", "dmc_env_id"]
 

@@ -24,8 +24,8 @@ __all__ = ["EXTRAS", "MissingExtraError", "missing_modules", "require_extra"]
 EXTRAS: dict[str, tuple[str, ...]] = {
     "envs": ("dm_control", "mujoco", "highway_env", "cv2", "av"),
     "zoo": ("rl_zoo3", "yaml"),
-    "research": ("scipy", "matplotlib", "rl_zoo3", "yaml"),
 }
+EXTRAS["research"] = ("scipy", "matplotlib", "sklearn", *EXTRAS["zoo"], *EXTRAS["envs"])
 
 
 class MissingExtraError(ImportError):

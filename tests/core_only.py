@@ -14,6 +14,8 @@ import time
 
 #: The import names of the extras' packages (sb3_dsr/extras.py) and of the footage packages.
 EXTRA_MODULES = ("dm_control", "mujoco", "highway_env", "rl_zoo3", "cv2", "skvideo", "kivy", "av", "skimage")
+
+
 def make_pixel_env():  # noqa: ANN201
     """A tiny image env: a bright square moves with the action on a noisy 3x32x32 frame; reward for the centre."""
     import gymnasium as gym

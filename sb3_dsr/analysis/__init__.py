@@ -11,3 +11,7 @@
   command line), :mod:`~sb3_dsr.analysis.tsne` (the t-SNE figure) and :mod:`~sb3_dsr.analysis.reread` (the
   state-matched measures of saved t-SNE latents).
 """
+
+from sb3_dsr.extras import require_extra
+
+require_extra("research", "sb3_dsr.analysis (the probes of trained encoders)")

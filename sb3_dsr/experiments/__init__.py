@@ -15,6 +15,10 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
+from sb3_dsr.extras import require_extra
+
+require_extra("research", "sb3_dsr.experiments (the grids, their runner and report)")
+
 # Imported lazily (PEP 562), so that ``python -m sb3_dsr.experiments.runner`` does not import its own module twice.
 _PUBLIC_NAMES = {
     "GRIDS": "sb3_dsr.experiments.grids",

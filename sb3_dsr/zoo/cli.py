@@ -86,6 +86,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             removed = hook.uninstall_pth(directory)
             print(f"removed {removed}" if removed else f"no {hook.PTH_NAME} there")
         return 0
+    from sb3_dsr.extras import MissingExtraError, require_extra
+
+    try:
+        require_extra("zoo", f"python -m sb3_dsr.zoo {command}")
+    except MissingExtraError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
     from sb3_dsr.zoo.experiment import Launch, resume, run_rl_zoo3
     from sb3_dsr.zoo.runs import ResumeError
 

@@ -46,8 +46,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
 
-import rl_zoo3.exp_manager as zoo_exp_manager
-from rl_zoo3.exp_manager import ExperimentManager
+from sb3_dsr.extras import require_extra
+
+try:
+    import rl_zoo3.exp_manager as zoo_exp_manager
+    from rl_zoo3.exp_manager import ExperimentManager
+except ImportError:
+    require_extra("zoo", "sb3_dsr.zoo (rl-zoo3 runs of the sb3-dsr algorithms)")  # names the extra if missing
+    raise
 
 from sb3_dsr.common.cpu_fast import reuse_freed_memory
 from sb3_dsr.common.provenance import machine_record
