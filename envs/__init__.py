@@ -13,9 +13,12 @@ made. The packages come with sb3-dsr's ``envs`` extra (``pip install "sb3-dsr[en
 
 from __future__ import annotations
 
+from typing import Any
+
 from gymnasium.envs.registration import register, registry
 
 from sb3_dsr.extras import require_extra
+from sb3_dsr.svea.footage import register_footage_source
 
 require_extra("envs", "import envs (the DistractingDMC-* and DrivingDistracted-v0 environments)")
 
@@ -53,3 +56,13 @@ for (_domain, _task), _repeat in DMC_TASKS.items():
 
 if "DrivingDistracted-v0" not in registry:
     register(id="DrivingDistracted-v0", entry_point="envs.driving:DrivingDistractedEnv")
+
+
+def _resized_videos(*args: Any, **kwargs: Any) -> Any:
+    """:func:`envs.videos.resized_videos`, imported when SVEA first draws an overlay."""
+    from envs.videos import resized_videos
+
+    return resized_videos(*args, **kwargs)
+
+
+register_footage_source(_resized_videos)  # SVEA's "overlay" blends with this footage (sb3_dsr/svea/footage.py)

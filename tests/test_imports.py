@@ -1,4 +1,10 @@
-"""The import graph of ``sb3_dsr`` and ``envs`` has no cycles.
+"""The import graph of ``sb3_dsr``, ``envs`` and ``benchmarks`` has no cycles, and its layers only point down.
+
+The layers, bottom to top (:data:`FLOORS`): the library (its foundation, DrQ, the algorithms built on DrQ, the
+``sb3_dsr`` package that re-exports them), the environments (``envs``), the rl-zoo3 integration
+(``sb3_dsr.zoo``) and the research harness (``sb3_dsr.experiments``, ``sb3_dsr.analysis``, ``benchmarks``). A
+module may import its own floor and the floors below it, never one above (:func:`upward_imports`); nothing below
+the zoo reads ``sys.argv`` (:func:`test_nothing_below_the_zoo_reads_the_command_line`).
 
 The graph is built from the source with :mod:`ast`, without importing anything, so that a cycle fails here and
 not only when some entry point happens to import the modules in an unlucky order. What counts as an edge
@@ -25,7 +31,20 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 PACKAGES = ("sb3_dsr", "envs")
+LAYERED = ("sb3_dsr", "envs", "benchmarks")
 CYCLE = [["p.a", "p.b", "p.a"]]
+#: The floors, bottom to top: (name, the module prefixes on it). A module is on the floor of its longest prefix.
+FLOORS: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("foundation", ("sb3_dsr.extras", "sb3_dsr.common", "sb3_dsr.augmentations", "sb3_dsr.buffers")),
+    ("drq", ("sb3_dsr.drq",)),
+    # BaselineDrQ (DrQ with CURL's and PAD's settings) is under common/ for the path its CenterCropEncoder has
+    # in saved CURL and PAD models (pickled in their policy_kwargs); it is built on DrQ, so it is on this floor.
+    ("algorithms", ("sb3_dsr.drq_dsr", "sb3_dsr.curl", "sb3_dsr.pad", "sb3_dsr.svea", "sb3_dsr.common.baseline")),
+    ("library", ("sb3_dsr",)),  # the package itself: its lazy re-exports of the algorithms
+    ("envs", ("envs",)),
+    ("zoo", ("sb3_dsr.zoo",)),
+    ("research", ("sb3_dsr.experiments", "sb3_dsr.analysis", "benchmarks")),
+)
 
 
 def module_files(package: str, root: Path = REPO) -> dict[str, Path]:
@@ -156,6 +175,37 @@ def _cycle_through(graph: dict[str, set[str]], component: set[str]) -> list[str]
     raise AssertionError(f"{sorted(component)} is not strongly connected")
 
 
+def floor_of(module: str, floors: tuple[tuple[str, tuple[str, ...]], ...] = FLOORS) -> int:
+    """The index in ``floors`` of ``module``'s floor (its longest matching prefix); an error if it has none."""
+    best: tuple[int, int] | None = None
+    for index, (_, prefixes) in enumerate(floors):
+        for prefix in prefixes:
+            if (module == prefix or module.startswith(prefix + ".")) and (best is None or len(prefix) > best[0]):
+                best = (len(prefix), index)
+    if best is None:
+        raise AssertionError(f"{module} is on no floor of FLOORS: add its package to one")
+    return best[1]
+
+
+def upward_imports(graph: dict[str, set[str]], floors: tuple[tuple[str, tuple[str, ...]], ...] = FLOORS) -> list[str]:
+    """Every edge of ``graph`` from a module to one on a higher floor, as ``"a (floor) -> b (floor)"``.
+
+    An edge to a package that contains the module (``from sb3_dsr import __version__`` in ``sb3_dsr.common.x``)
+    is the ``__init__`` that importing the module runs anyway, and is not counted; a name that such a package
+    re-exports lazily leads to the module defining it (:func:`import_graph`), whose floor counts.
+    """
+    names = [name for name, _ in floors]
+    found = []
+    for module in sorted(graph):
+        for target in sorted(graph[module]):
+            if module.startswith(target + "."):
+                continue
+            low, high = floor_of(module, floors), floor_of(target, floors)
+            if high > low:
+                found.append(f"{module} ({names[low]}) -> {target} ({names[high]})")
+    return found
+
+
 def test_graph_sees_the_imports_it_must() -> None:
     """The graph builder finds edges of each kind (absolute, relative, deferred, lazy re-export), so an empty
     cycle list below means no cycles, not a builder that sees nothing."""
@@ -198,6 +248,54 @@ def test_no_import_cycles() -> None:
         for component, cycle in zip(strongly_connected(graph), find_cycles(graph), strict=True)
     ]
     assert not circles, "modules that import one another in a circle: " + "; ".join(circles)
+
+
+def test_layers_only_point_down() -> None:
+    """No module imports one on a higher floor (deferred and TYPE_CHECKING imports count): the library never the
+    environments, the zoo or the research harness; the environments never the zoo; the zoo never the harness."""
+    graph = import_graph(LAYERED)
+    assert {floor_of(module) for module in graph} == set(range(len(FLOORS)))  # every floor has modules
+    assert "sb3_dsr.zoo.runs" in graph["sb3_dsr.experiments.runner"]  # the harness uses the zoo: a downward edge
+    upward = upward_imports(graph)
+    assert not upward, "imports that run up the layers (see FLOORS): " + "; ".join(upward)
+
+
+@pytest.mark.parametrize(
+    ("sources", "expected"),
+    [
+        ({"low": "def f():\n    from p import high\n", "high": "import p.low\n"}, ["p.low (low) -> p.high (high)"]),
+        ({"low": "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from p.high import X\n"}, None),
+        ({"high": "from p.low import x\n", "low": "x = 1\n"}, []),
+        ({"low": "from . import high\n"}, ["p.low (low) -> p.high (high)"]),
+        ({"low": "from p import version\n"}, []),
+    ],
+)
+def test_upward_imports_on_hand_built_packages(tmp_path: Path, sources: dict[str, str], expected: list[str]) -> None:
+    """A deferred import, a TYPE_CHECKING one and a relative one from a lower floor to a higher one are found; a
+    higher floor's import of a lower one is not."""
+    package = tmp_path / "p"
+    package.mkdir()
+    (package / "__init__.py").write_text("")
+    (package / "high.py").write_text("X = 1\n")
+    for name, text in sources.items():
+        (package / f"{name}.py").write_text(text)
+    floors = (("low", ("p.low",)), ("high", ("p.high", "p")))
+    expected = ["p.low (low) -> p.high (high)"] if expected is None else expected
+    assert upward_imports(import_graph(("p",), tmp_path), floors) == expected
+
+
+def test_nothing_below_the_zoo_reads_the_command_line() -> None:
+    """The library and the environments behave the same whatever program runs them: no ``sys.argv`` there (the
+    zoo and the research harness own their command lines)."""
+    zoo = next(index for index, (name, _) in enumerate(FLOORS) if name == "zoo")
+    readers = []
+    for module, path in {**module_files("sb3_dsr"), **module_files("envs")}.items():
+        if floor_of(module) >= zoo:
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Attribute) and node.attr == "argv" and getattr(node.value, "id", None) == "sys":
+                readers.append(f"{module}:{node.lineno}")
+    assert not readers, f"sys.argv read below the zoo: {readers}"
 
 
 def _module_level_names(tree: ast.Module) -> set[str]:

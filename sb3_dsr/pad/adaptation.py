@@ -18,8 +18,6 @@ with adaptation, and :class:`AdaptingEvalCallback` is ``EvalCallback`` with it.
 from __future__ import annotations
 
 import copy
-import os
-import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Protocol
@@ -40,13 +38,11 @@ if TYPE_CHECKING:
 __all__ = [
     "ADAPTATION_DEFAULTS",
     "RESETS",
-    "EVALUATOR_COMMANDS",
     "SelfSupervisedModel",
     "AdaptationEvalMixin",
     "AdaptingEvalCallback",
     "PolicyAdapter",
     "check_adaptation_kwargs",
-    "running_rl_zoo3_evaluator",
     "evaluate_with_adaptation",
     "require_self_supervised_head",
 ]
@@ -412,17 +408,3 @@ class AdaptingEvalCallback(AdaptationEvalMixin, EvalCallback):
     :param adaptation_kwargs: options of :class:`PolicyAdapter`.
     :param kwargs: the keyword arguments of ``EvalCallback``.
     """
-
-
-#: rl-zoo3's evaluation commands: a PAD model they load adapts during deployment (the paper's PAD row).
-EVALUATOR_COMMANDS = ("rl_zoo3.enjoy", "rl_zoo3.record_video")
-
-
-def running_rl_zoo3_evaluator() -> bool:
-    """Whether this process is ``python -m rl_zoo3.enjoy`` / ``record_video`` (or ``python -m sb3_dsr.zoo enjoy``,
-    which runs them with that ``sys.argv[0]``), unless ``SB3_DSR_PAD_ADAPTATION=0``."""
-    if os.environ.get("SB3_DSR_PAD_ADAPTATION", "1").strip().lower() in ("0", "false", "no", "off"):
-        return False
-    main_spec = getattr(sys.modules.get("__main__"), "__spec__", None)
-    names = {getattr(main_spec, "name", None), (sys.argv[0].split()[-1] if sys.argv and sys.argv[0] else None)}
-    return bool(names & set(EVALUATOR_COMMANDS))

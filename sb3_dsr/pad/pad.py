@@ -19,7 +19,7 @@ from torch.nn import functional as F
 from sb3_dsr.common.baseline import BaselineDrQ
 from sb3_dsr.common.checks import TrainStats
 from sb3_dsr.drq.policies import CnnPolicy, DrQPolicy, PixelEncoder
-from sb3_dsr.pad.adaptation import PolicyAdapter, check_adaptation_kwargs, running_rl_zoo3_evaluator
+from sb3_dsr.pad.adaptation import AdaptationEvalMixin, PolicyAdapter, check_adaptation_kwargs
 from sb3_dsr.pad.heads import InverseDynamicsHead
 
 __all__ = ["PAD"]
@@ -105,6 +105,9 @@ class PAD(BaselineDrQ):
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"CnnPolicy": CnnPolicy, "DrQPolicy": DrQPolicy}
+    #: What an evaluation callback mixes in to evaluate with policy adaptation during deployment (the rl-zoo3
+    #: integration reads it: PAD's evaluations during training adapt, as the paper evaluates its PAD row).
+    deployment_eval_mixin: ClassVar[type] = AdaptationEvalMixin
     default_policy_kwargs: ClassVar[dict[str, Any]] = {"log_std_bounds": (-10.0, 2.0), "features_dim": 100}
     ss_head: InverseDynamicsHead
     ss_optimizer: th.optim.Optimizer
@@ -324,21 +327,6 @@ class PAD(BaselineDrQ):
         """A :class:`~sb3_dsr.pad.adaptation.PolicyAdapter` of this model (``adaptation_kwargs`` over the
         model's): an SB3 predictor that adapts copies of the shared layers while it acts."""
         return PolicyAdapter(self, **check_adaptation_kwargs({**self.adaptation_kwargs, **adaptation_kwargs}))
-
-    @classmethod
-    def load(cls, path: Any, *args: Any, **kwargs: Any) -> PAD:  # type: ignore[override]
-        """SB3's ``load``. Loaded by rl-zoo3's evaluation commands (``python -m rl_zoo3.enjoy`` /
-        ``record_video``), the model starts adapting during deployment, as the paper's PAD row is evaluated, and
-        says so; ``SB3_DSR_PAD_ADAPTATION=0`` keeps it from adapting there. Elsewhere it loads as any model."""
-        model = super().load(path, *args, **kwargs)
-        if running_rl_zoo3_evaluator():
-            adapter = model.start_adapting()
-            print(
-                "pad: policy adaptation during deployment: the encoder's shared convolutions are updated online by "
-                f"the self-supervised loss ({adapter.batch_size} augmented copies per step, reset every episode); "
-                "SB3_DSR_PAD_ADAPTATION=0 switches it off"
-            )
-        return model
 
     def start_adapting(self, **adaptation_kwargs: Any) -> PolicyAdapter:
         """From now on :meth:`predict` adapts (through a new :meth:`adapter`), until :meth:`stop_adapting`: for

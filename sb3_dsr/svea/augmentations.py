@@ -15,6 +15,8 @@ import numpy as np
 import torch as th
 from torch.nn import functional as F
 
+from sb3_dsr.svea.footage import FootageSource, footage_source
+
 __all__ = [
     "OVERLAY_ALPHA",
     "OVERLAY_OPTIONS",
@@ -32,7 +34,7 @@ STRONG_AUGMENTATIONS = ("conv", "overlay")
 #: Weight of the overlaid image (DMC-GB's ``random_overlay``: 0.5).
 OVERLAY_ALPHA = 0.5
 #: The ``strong_augmentation_kwargs`` of "overlay" (:class:`FootageOverlay`'s arguments).
-OVERLAY_OPTIONS = "alpha, split, davis_dir, num_videos, video_set"
+OVERLAY_OPTIONS = "alpha, split, davis_dir, num_videos, video_set, source"
 
 StrongAugmentation = Callable[[th.Tensor], th.Tensor]
 
@@ -150,6 +152,8 @@ class FootageOverlay:
     :param davis_dir: DAVIS 2017 root; None reads ``$DAVIS_DIR``, else the offline footage.
     :param num_videos: the first ``num_videos`` videos of the split (None: all).
     :param video_set: the offline set without DAVIS: ``"footage"`` or ``"photos"``.
+    :param source: where the videos come from (:data:`~sb3_dsr.svea.footage.FootageSource`); None: the registered
+        one (``import envs`` registers its footage: :mod:`sb3_dsr.svea.footage`).
     """
 
     def __init__(
@@ -159,6 +163,7 @@ class FootageOverlay:
         davis_dir: str | os.PathLike | None = None,
         num_videos: int | None = None,
         video_set: str = "footage",
+        source: FootageSource | None = None,
     ) -> None:
         if not 0.0 <= alpha <= 1.0:
             raise ValueError(f"overlay alpha must be in [0, 1], got {alpha}")
@@ -169,15 +174,15 @@ class FootageOverlay:
         self.davis_dir = davis_dir
         self.num_videos = num_videos
         self.video_set = video_set
+        self.source = source
         self._frames: dict[tuple[int, int, str], th.Tensor] = {}
 
     def frames(self, height: int, width: int, device: th.device) -> th.Tensor:
         """All frames of the split at (height, width) on ``device``: (N, 3, height, width) uint8."""
         key = (height, width, str(device))
         if key not in self._frames:
-            from envs.videos import resized_videos  # the footage is only needed once an overlay is drawn
-
-            videos = resized_videos(self.split, (height, width), self.davis_dir, self.num_videos, self.video_set)
+            source = self.source if self.source is not None else footage_source()  # needed once an overlay is drawn
+            videos = source(self.split, (height, width), self.davis_dir, self.num_videos, self.video_set)
             stacked = np.concatenate([np.asarray(video) for video in videos])  # (N, H, W, 3)
             self._frames[key] = th.as_tensor(stacked, device=device).permute(0, 3, 1, 2).contiguous()
         return self._frames[key]

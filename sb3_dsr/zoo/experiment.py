@@ -60,8 +60,10 @@ from sb3_dsr.common.provenance import machine_record
 from sb3_dsr.zoo.conditions import DEFAULT_EVAL_SEED, EvalCondition, layered_kwargs, parse_eval_conditions
 from sb3_dsr.zoo.registration import (
     ALGORITHMS,
+    algorithm_class,
     hyperparams_file,
     register_algorithms,
+    register_deployment_adaptation,
     register_envs,
 )
 from sb3_dsr.zoo.runs import ResumeError, ResumePoint, prepare_for_resume, read_run_file, write_run_file
@@ -279,15 +281,14 @@ class DSRExperimentManager(ExperimentManager):
         callbacks = self.callbacks
         eval_callback: AtomicEvalCallback | None = None
         eval_class: type[AtomicEvalCallback] = AtomicEvalCallback
-        adapt = self.algo == "pad" and bool(self.sb3_dsr.yaml_extras.get("eval_adaptation", True))
-        if adapt:
-            from sb3_dsr.pad.adaptation import AdaptationEvalMixin
-
-            class AdaptingAtomicEvalCallback(AdaptationEvalMixin, AtomicEvalCallback):
-                """The atomic evaluation log of a PAD run, evaluating with policy adaptation during deployment."""
-
-            eval_class = AdaptingAtomicEvalCallback
-            print("pad: evaluations adapt the encoder on the evaluation env (policy adaptation during deployment)")
+        # An algorithm that adapts during deployment (PAD) names the mixin its evaluations take.
+        mixin = getattr(algorithm_class(self.algo), "deployment_eval_mixin", None)
+        if mixin is not None and bool(self.sb3_dsr.yaml_extras.get("eval_adaptation", True)):
+            eval_class = type("AdaptingAtomicEvalCallback", (mixin, AtomicEvalCallback), {"__module__": __name__})
+            print(
+                f"{self.algo}: evaluations adapt the encoder on the evaluation env (policy adaptation during "
+                "deployment)"
+            )
         for index, callback in enumerate(callbacks):
             if type(callback) is EvalCallback:  # subclasses (hyperparameter search's TrialEvalCallback) are kept
                 directory = os.path.dirname(callback.log_path) if callback.log_path else None
@@ -462,6 +463,9 @@ def run_rl_zoo3(command: str, argv: Sequence[str], launch: Launch | None = None)
     import rl_zoo3.utils
 
     register_algorithms(rl_zoo3.utils.ALGOS)
+    saved_algos = dict(rl_zoo3.utils.ALGOS)
+    if command != "train":  # an evaluation: PAD adapts during deployment, as the paper evaluates it
+        register_deployment_adaptation(rl_zoo3.utils.ALGOS)
     register_envs()
     module_name, function_name = ENTRY_POINTS[command].split(":")
     module = importlib.import_module(module_name)
@@ -474,6 +478,7 @@ def run_rl_zoo3(command: str, argv: Sequence[str], launch: Launch | None = None)
         getattr(module, function_name)()
     finally:
         sys.argv = saved_argv
+        rl_zoo3.utils.ALGOS.update(saved_algos)
         if command == "train":
             module.ExperimentManager = saved_manager
 

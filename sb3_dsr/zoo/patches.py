@@ -4,7 +4,8 @@
 
 * :func:`patch_rl_zoo3_utils`: adds our algorithms to ``rl_zoo3.utils.ALGOS`` (the dict the ``--algo``
   choices are built from) and imports :mod:`envs`, which registers the environment IDs, so that rl-zoo3's
-  public ``--gym-packages envs`` is not needed on the command line;
+  public ``--gym-packages envs`` is not needed on the command line; when the process runs rl-zoo3's ``enjoy``
+  or ``record_video``, the ``ALGOS`` entry of PAD loads models that adapt during deployment;
 * :func:`patch_rl_zoo3_exp_manager`: makes ``rl_zoo3.exp_manager.ExperimentManager`` name
   :class:`~sb3_dsr.zoo.experiment.DSRExperimentManager`, a subclass that behaves exactly as rl-zoo3's class
   for every other algorithm. No method of rl-zoo3's own class is replaced.
@@ -18,14 +19,22 @@ from __future__ import annotations
 import sys
 from typing import Any
 
-from sb3_dsr.zoo.registration import register_algorithms, register_envs
+from sb3_dsr.zoo.registration import (
+    main_is_rl_zoo3_evaluator,
+    register_algorithms,
+    register_deployment_adaptation,
+    register_envs,
+)
 
 __all__ = ["patch_rl_zoo3_exp_manager", "patch_rl_zoo3_utils"]
 
 
 def patch_rl_zoo3_utils(module: Any) -> None:
-    """The hook's change to ``rl_zoo3.utils``: our algorithms join ``ALGOS``, our environments are registered."""
+    """The hook's change to ``rl_zoo3.utils``: our algorithms join ``ALGOS``, our environments are registered;
+    in ``python -m rl_zoo3.enjoy`` / ``record_video``, PAD models adapt during deployment once loaded."""
     register_algorithms(module.ALGOS)
+    if main_is_rl_zoo3_evaluator():
+        register_deployment_adaptation(module.ALGOS)
     register_envs()
 
 

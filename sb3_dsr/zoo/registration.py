@@ -9,16 +9,22 @@
 from __future__ import annotations
 
 import importlib
+import os
+import sys
 import warnings
 from pathlib import Path
 from typing import Any
 
 __all__ = [
     "ALGORITHMS",
+    "EVALUATOR_COMMANDS",
+    "adapting_on_load",
     "algorithm_class",
     "hyperparams_dir",
     "hyperparams_file",
+    "main_is_rl_zoo3_evaluator",
     "register_algorithms",
+    "register_deployment_adaptation",
     "register_envs",
 ]
 
@@ -72,6 +78,50 @@ def register_algorithms(algos: dict[str, Any]) -> None:
     for name in ALGORITHMS:
         if name not in algos:
             algos[name] = algorithm_class(name)
+
+
+#: rl-zoo3's evaluation commands: a model of an algorithm that adapts during deployment (PAD) adapts when these
+#: load it, as the paper evaluates its PAD row.
+EVALUATOR_COMMANDS = ("rl_zoo3.enjoy", "rl_zoo3.record_video")
+
+
+def main_is_rl_zoo3_evaluator() -> bool:
+    """Whether the module this process runs as ``__main__`` is one of :data:`EVALUATOR_COMMANDS`
+    (``python -m rl_zoo3.enjoy``): the program Python was asked to run, not its command line."""
+    spec = getattr(sys.modules.get("__main__"), "__spec__", None)
+    return getattr(spec, "name", None) in EVALUATOR_COMMANDS
+
+
+def adapting_on_load(cls: type) -> type:
+    """A subclass of ``cls`` (an algorithm with ``start_adapting``) whose ``load`` returns a plain ``cls`` model
+    that adapts during deployment from then on, and says so: what rl-zoo3's evaluation commands load."""
+
+    def load(_: type, path: Any, *args: Any, **kwargs: Any) -> Any:
+        model = cls.load(path, *args, **kwargs)
+        adapter = model.start_adapting()
+        print(
+            f"{cls.__name__.lower()}: policy adaptation during deployment: the encoder's shared convolutions are "
+            f"updated online by the self-supervised loss ({adapter.batch_size} augmented copies per step, reset "
+            "every episode); SB3_DSR_PAD_ADAPTATION=0 switches it off"
+        )
+        return model
+
+    return type(cls.__name__, (cls,), {"load": classmethod(load), "__module__": cls.__module__})
+
+
+def register_deployment_adaptation(algos: dict[str, Any]) -> list[str]:
+    """In rl-zoo3's ``ALGOS``, replace each algorithm of :data:`ALGORITHMS` that adapts during deployment (has
+    ``start_adapting``) by :func:`adapting_on_load` of it, for an evaluation command; returns their names.
+    ``SB3_DSR_PAD_ADAPTATION=0`` (or false, no, off) leaves ``ALGOS`` as it is."""
+    if os.environ.get("SB3_DSR_PAD_ADAPTATION", "1").strip().lower() in ("0", "false", "no", "off"):
+        return []
+    names = []
+    for name in ALGORITHMS:
+        cls = algorithm_class(name)
+        if hasattr(cls, "start_adapting") and algos.get(name, cls) is cls:
+            algos[name] = adapting_on_load(cls)
+            names.append(name)
+    return names
 
 
 def register_envs() -> None:
