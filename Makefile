@@ -12,13 +12,14 @@ SEED ?= 0
 LOGDIR ?= logs
 THREADS ?= 1
 
-.PHONY: install test test-fast test-zoo-oldest footage video-table davis driving-reference lint format train bench-train bench-speed bench-memory bench-zoo-hook bench-envs obs-grid driving-strip bench-dmc bench-driving bench-mini bench-gen bench-smoke collect evidence report report-docs clean
+.PHONY: install test test-fast test-lib test-zoo-oldest footage video-table davis driving-reference lint format train bench-train bench-speed bench-memory bench-zoo-hook bench-envs obs-grid driving-strip bench-dmc bench-driving bench-mini bench-gen bench-smoke collect evidence report report-docs clean
 
-# An editable install cannot carry the rl-zoo3 start-up hook (sb3_dsr_zoo.pth): install-hook writes it.
+# Every layer (setup.cfg's extras: envs, zoo, research, ray) and the test tools. An editable install cannot carry
+# the rl-zoo3 start-up hook (sb3_dsr_zoo.pth): install-hook writes it.
 $(STAMP): setup.cfg setup.py constraints.txt
 	test -x $(PYTHON) || python3 -m venv $(VENV)
 	$(PYTHON) -m pip install -q --upgrade pip
-	$(PYTHON) -m pip install -q -c constraints.txt -e ".[test,report,ray,video,analysis]"
+	$(PYTHON) -m pip install -q -c constraints.txt -e ".[all,test]"
 	$(PYTHON) -m sb3_dsr.zoo install-hook
 	touch $(STAMP)
 
@@ -34,6 +35,18 @@ test: $(STAMP)
 
 test-fast: $(STAMP)
 	$(PYTHON) -m pytest -q $(PYTEST_PARALLEL) --durations=10 -m "not slow" tests
+
+# The library's tests alone (conftest.py TEST_LAYERS), less the slow ones, in LIB_VENV: only the core install
+# (pip install -e ., no extra) and the test runner, so that they show the library needs no extra's package.
+LIB_VENV ?= .venv-lib
+LIB_STAMP = $(LIB_VENV)/.installed-stamp
+$(LIB_STAMP): setup.cfg setup.py constraints.txt
+	test -x $(LIB_VENV)/bin/python || python3 -m venv $(LIB_VENV)
+	$(LIB_VENV)/bin/python -m pip install -q -c constraints.txt -e . pytest pytest-timeout pytest-xdist
+	touch $(LIB_STAMP)
+
+test-lib: $(LIB_STAMP)
+	$(LIB_VENV)/bin/python -m pytest -q $(PYTEST_PARALLEL) --durations=5 --layer library -m "not slow" tests
 
 # The rl-zoo3 and runner tests (train, enjoy, record_video, resume) again under the oldest rl-zoo3 that setup.cfg
 # allows (the newest is what `make test` gets), less the evidence-step and Table 1 tests (their runs take the

@@ -12,18 +12,22 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-import yaml
 from gymnasium import spaces
 from stable_baselines3.common.torch_layers import NatureCNN
 
-import envs  # noqa: F401  (registers the IDs)
-from envs.toy import PixelPointMassEnv
 from sb3_dsr import CURL
 from sb3_dsr.augmentations import center_crop, cropped_copies
 from sb3_dsr.common.baseline import CenterCropEncoder
 from sb3_dsr.common.checks import TrainStats
 from sb3_dsr.curl.contrastive import BilinearSimilarity, info_nce_loss
 from sb3_dsr.drq.policies import PixelEncoder
+from sb3_dsr.extras import MissingExtraError
+from tests.toy_env import PixelPointMassEnv
+
+try:
+    import envs  # noqa: F401  (registers the IDs and the footage; the envs extra: tests marked extra("envs"))
+except MissingExtraError:
+    pass
 
 th.set_num_threads(1)
 
@@ -312,6 +316,7 @@ TINY = dict(buffer_size=1000, batch_size=8, learning_starts=100, policy_kwargs=d
 
 
 @pytest.mark.slow
+@pytest.mark.extra("envs")
 def test_curl_trains_and_predicts_on_distracting_dmc_reacher():
     env = gym.make("DistractingDMC-reacher-easy-v0")
     model = CURL("CnnPolicy", env, seed=0, **TINY)
@@ -323,6 +328,7 @@ def test_curl_trains_and_predicts_on_distracting_dmc_reacher():
 
 
 @pytest.mark.slow  # about 20 s, most of it highway-env
+@pytest.mark.extra("envs")
 def test_curl_trains_and_predicts_on_driving_distracted():
     env = gym.make("DrivingDistracted-v0", distractions="train", max_episode_steps=60)
     model = CURL("CnnPolicy", env, seed=0, **{**TINY, "learning_starts": 60})
@@ -342,10 +348,14 @@ def constructor_parameters(cls: type) -> set[str]:
 
 
 @pytest.mark.parametrize("algo", ["curl", "pad", "svea"])
+@pytest.mark.extra("zoo")
+@pytest.mark.extra("envs")
 def test_yaml_covers_every_registered_task_with_the_references_settings(algo):
     """hyperparams/curl.yml, pad.yml and svea.yml: every registered task, only constructor arguments and rl-zoo3 /
     sb3_dsr.zoo keys (``eval_adaptation`` is PAD's evaluation switch for the zoo), the comparison's budget and
     evaluation, and each model builds from its entries."""
+    import yaml
+
     from sb3_dsr import PAD, SVEA, zoo
 
     cls = {"curl": CURL, "pad": PAD, "svea": SVEA}[algo]

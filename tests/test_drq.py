@@ -16,10 +16,10 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 
-from envs.toy import PixelPointMassEnv
 from sb3_dsr import DrQ, SequenceReplayBuffer
 from sb3_dsr.common.checks import TrainStats
 from sb3_dsr.drq.policies import PixelEncoder, resolve_autocast_dtype
+from tests.toy_env import PixelPointMassEnv
 
 th.set_num_threads(1)
 

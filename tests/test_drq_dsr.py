@@ -11,10 +11,10 @@ import torch as th
 from stable_baselines3.common.buffers import ReplayBuffer
 
 import sb3_dsr.drq_dsr.drq_dsr as drq_dsr_module
-from envs.toy import PixelPointMassEnv
 from sb3_dsr import DrQDSR, DSRConfig
 from sb3_dsr.augmentations import random_shifts
 from sb3_dsr.drq_dsr import losses
+from tests.toy_env import PixelPointMassEnv
 
 th.set_num_threads(1)
 

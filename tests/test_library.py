@@ -73,6 +73,8 @@ def test_the_library_imports_without_any_extra():
     assert result.returncode == 0 and result.stdout.strip() == "ok", result.stderr
 
 
+@pytest.mark.extra("zoo")
+@pytest.mark.extra("envs")
 def test_require_extra_checks_without_importing():
     assert missing_modules("zoo") == []  # every extra is installed here
     require_extra("envs", "this test")
@@ -94,9 +96,13 @@ def test_the_overlay_takes_its_footage_from_the_registered_source():
         footage.register_footage_source(lambda *args: [frames])
         assert FootageOverlay(alpha=1.0)(th.zeros(1, 6, 8, 8, dtype=th.uint8)).unique().tolist() == [200]
         with pytest.raises(TypeError, match="a footage source is a callable"):
-            footage.register_footage_source("envs.videos")
+            footage.register_footage_source("envs.videos")  # type: ignore[arg-type]
     finally:
         footage.register_footage_source(previous)
+
+
+@pytest.mark.extra("envs")
+def test_import_envs_registers_its_footage_for_the_overlay():
     import envs  # noqa: F401
 
     assert footage.footage_source().__module__ == "envs"

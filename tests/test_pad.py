@@ -18,10 +18,15 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.vec_env import DummyVecEnv
 from torch.nn import functional as F
 
-import envs  # noqa: F401  (registers the IDs)
-from envs.toy import PixelPointMassEnv
 from sb3_dsr import CURL, PAD, AdaptingEvalCallback, DrQ, PolicyAdapter, evaluate_with_adaptation
 from sb3_dsr.common.checks import TrainStats
+from sb3_dsr.extras import MissingExtraError
+from tests.toy_env import PixelPointMassEnv
+
+try:
+    import envs  # noqa: F401  (registers the IDs and the footage; the envs extra: tests marked extra("envs"))
+except MissingExtraError:
+    pass
 
 th.set_num_threads(1)
 
@@ -488,6 +493,7 @@ TINY = dict(
 
 
 @pytest.mark.slow
+@pytest.mark.extra("envs")
 def test_pad_trains_on_distracting_dmc_and_adapts_on_its_test_videos():
     env = gym.make("DistractingDMC-reacher-easy-v0")
     model = PAD("CnnPolicy", env, seed=0, **TINY)
@@ -501,6 +507,7 @@ def test_pad_trains_on_distracting_dmc_and_adapts_on_its_test_videos():
 
 
 @pytest.mark.slow  # about 20 s, most of it highway-env
+@pytest.mark.extra("envs")
 def test_pad_trains_and_predicts_on_driving_distracted():
     env = gym.make("DrivingDistracted-v0", distractions="train", max_episode_steps=60)
     model = PAD("CnnPolicy", env, seed=0, **{**TINY, "learning_starts": 60})

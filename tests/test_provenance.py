@@ -12,10 +12,10 @@ import pytest
 import torch as th
 from stable_baselines3 import SAC
 
-from envs.toy import PixelPointMassEnv
 from sb3_dsr import DrQ
 from sb3_dsr.common import provenance
 from sb3_dsr.drq.policies import cpu_has_native_bf16
+from tests.toy_env import PixelPointMassEnv
 
 SMALL = {"buffer_size": 100, "learning_starts": 10, "batch_size": 8, "device": "cpu"}
 

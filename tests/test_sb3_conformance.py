@@ -64,9 +64,9 @@ from stable_baselines3.common.utils import ConstantSchedule, FloatSchedule, get_
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 from torch import nn
 
-from envs.toy import PixelPointMassEnv
 from sb3_dsr import CURL, PAD, SVEA, DrQ, DrQDSR, DSRConfig
 from sb3_dsr.drq.policies import SAC_ONLY_POLICY_KWARGS, DrQActor, PixelEncoder
+from tests.toy_env import PixelPointMassEnv
 
 th.set_num_threads(1)
 

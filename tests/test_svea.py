@@ -17,13 +17,17 @@ import pytest
 import torch as th
 from gymnasium import spaces
 
-import envs  # noqa: F401  (registers the IDs)
-from envs.toy import PixelPointMassEnv
-from envs.videos import resized_videos
 from sb3_dsr import SVEA
 from sb3_dsr.common.checks import TrainStats
+from sb3_dsr.extras import MissingExtraError
 from sb3_dsr.svea.augmentations import FootageOverlay, RandomConvolution, overlay, random_conv
 from sb3_dsr.svea.losses import svea_critic_loss
+from tests.toy_env import PixelPointMassEnv
+
+try:
+    import envs  # noqa: F401  (registers the IDs and the footage; the envs extra: tests marked extra("envs"))
+except MissingExtraError:
+    pass
 
 th.set_num_threads(1)
 
@@ -81,7 +85,10 @@ def test_random_conv_against_numpy_one_kernel_per_image_shared_by_its_frames():
     assert RandomConvolution()(two).shape == (3, 2, 8, 8)
 
 
+@pytest.mark.extra("envs")
 def test_overlay_against_numpy_and_footage_frames_from_the_training_videos():
+    from envs.videos import resized_videos
+
     rng = np.random.default_rng(1)
     images = rng.integers(0, 256, (3, 6, 10, 12), dtype=np.uint8)
     backgrounds = rng.integers(0, 256, (3, 3, 10, 12), dtype=np.uint8)
@@ -249,6 +256,7 @@ def test_the_strong_augmentation_is_applied_to_the_critics_shifted_images():
 # ------------------------------------------------------------------------- persistence, logging, refusals
 
 
+@pytest.mark.extra("envs")  # the overlay draws from the footage that import envs registers
 def test_save_load_round_trips_the_settings_and_optimisers_and_resumes(tmp_path):
     model = small_svea(
         seed=3, svea_alpha=0.25, strong_augmentation="overlay", strong_augmentation_kwargs=dict(alpha=0.4)
@@ -352,6 +360,8 @@ def test_svea_learns_point_mass():
 
 
 @pytest.mark.slow
+@pytest.mark.extra("zoo")
+@pytest.mark.extra("envs")
 def test_rl_zoo3_trains_svea_on_walker_walk(tmp_path):
     """``python -m rl_zoo3.train --algo svea --env DistractingDMC-walker-walk-v0 -n 300`` as typed, on 48x48
     frames with a small batch and networks (the task's action repeat 2, the training videos and the YAML's SVEA

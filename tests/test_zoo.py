@@ -185,7 +185,8 @@ def test_rl_zoo3_in_use_is_within_the_range_setup_cfg_allows_and_make_tests_its_
 
     config = configparser.ConfigParser()
     config.read(ROOT / "setup.cfg")
-    requirements = [Requirement(line) for line in config["options"]["install_requires"].split("\n") if line.strip()]
+    zoo_extra = config["options.extras_require"]["zoo"]  # rl-zoo3 comes with the zoo extra, not the library
+    requirements = [Requirement(line) for line in zoo_extra.split("\n") if line.strip()]
     (zoo_requirement,) = [r for r in requirements if r.name == "rl-zoo3"]
     assert zoo_requirement.specifier.contains(version("rl-zoo3")), f"rl-zoo3 {version('rl-zoo3')} is not allowed"
     floor = next(spec.version for spec in zoo_requirement.specifier if spec.operator == ">=")
