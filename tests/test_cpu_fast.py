@@ -73,10 +73,8 @@ def test_on_by_default_only_where_bf16_is_native():
 
 
 def test_the_environment_variable_is_the_switch():
-    """``SB3_DSR_CPU_FAST_PATH=0`` at start-up turns the path off; unset, it is on."""
+    """``SB3_DSR_CPU_FAST_PATH=0`` at start-up turns the path off (unset, it is on: the tests above)."""
     code = "from sb3_dsr.common import cpu_fast; print(cpu_fast.enabled())"
-    env = {k: v for k, v in os.environ.items() if k != "SB3_DSR_CPU_FAST_PATH"}
-    run = [sys.executable, "-c", code]
-    assert subprocess.run(run, env=env, capture_output=True, text=True, check=True).stdout.strip() == "True"
-    env["SB3_DSR_CPU_FAST_PATH"] = "0"
-    assert subprocess.run(run, env=env, capture_output=True, text=True, check=True).stdout.strip() == "False"
+    env = {**os.environ, "SB3_DSR_CPU_FAST_PATH": "0"}
+    result = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert result.stdout.strip() == "False"

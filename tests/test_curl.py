@@ -271,6 +271,7 @@ def test_determinism_same_seed_same_actions_and_w():
 
 
 def test_logs_every_loss_to_tensorboard(tmp_path):
+    pytest.importorskip("tensorboard", reason="TensorBoard logs need tensorboard (the zoo extra)")
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     model = small_curl(learning_starts=20, tensorboard_log=str(tmp_path))

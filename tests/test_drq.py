@@ -172,6 +172,9 @@ def test_determinism_same_seed_same_actions():
 
 
 def test_logs_every_loss_to_tensorboard(tmp_path):
+    pytest.importorskip("tensorboard", reason="TensorBoard logs need tensorboard (the zoo extra)")
+    for name in ("tqdm", "rich"):  # SB3's progress bar (the zoo extra)
+        pytest.importorskip(name, reason="SB3's progress bar needs tqdm and rich (the zoo extra)")
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     model = small_drq(learning_starts=20, tensorboard_log=str(tmp_path))

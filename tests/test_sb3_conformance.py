@@ -1243,6 +1243,8 @@ def test_predict_with_dropout_batch_norm(algo):
 def test_callbacks(tmp_path, algo):
     """SB3's test_callbacks (SAC case). The reward threshold is one the pixel env's returns (at most 20) do not
     reach, so that training goes on through the callbacks, as SB3's -1200 mostly does on Pendulum."""
+    for name in ("tqdm", "rich"):  # SB3's progress bar: stable-baselines3[extra] in SB3's tests, the zoo extra here
+        pytest.importorskip(name, reason="SB3's progress bar needs tqdm and rich (the zoo extra)")
     log_folder = tmp_path / "logs/callbacks/"
 
     # Create RL model
