@@ -42,7 +42,7 @@ def _status() -> int:
     try:
         print(f"rl-zoo3: {importlib.metadata.version('rl-zoo3')}")
     except importlib.metadata.PackageNotFoundError:
-        print("rl-zoo3: not installed (pip install 'rl-zoo3>=2.8,<3')")
+        print('rl-zoo3: not installed (sb3-dsr\'s zoo extra: pip install "sb3-dsr[zoo]")')
     try:
         print(f"hyperparameters: {hyperparams_dir()}")
     except FileNotFoundError as error:
