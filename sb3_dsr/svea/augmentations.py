@@ -174,6 +174,8 @@ class FootageOverlay:
         self.davis_dir = davis_dir
         self.num_videos = num_videos
         self.video_set = video_set
+        if source is None:
+            footage_source()  # refused now, not at the first overlay, when no source is registered
         self.source = source
         self._frames: dict[tuple[int, int, str], th.Tensor] = {}
 
@@ -181,7 +183,7 @@ class FootageOverlay:
         """All frames of the split at (height, width) on ``device``: (N, 3, height, width) uint8."""
         key = (height, width, str(device))
         if key not in self._frames:
-            source = self.source if self.source is not None else footage_source()  # needed once an overlay is drawn
+            source = self.source if self.source is not None else footage_source()
             videos = source(self.split, (height, width), self.davis_dir, self.num_videos, self.video_set)
             stacked = np.concatenate([np.asarray(video) for video in videos])  # (N, H, W, 3)
             self._frames[key] = th.as_tensor(stacked, device=device).permute(0, 3, 1, 2).contiguous()

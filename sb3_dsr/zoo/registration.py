@@ -126,8 +126,16 @@ def register_deployment_adaptation(algos: dict[str, Any]) -> list[str]:
 
 def register_envs() -> None:
     """Register the environment IDs of :mod:`envs` (``DistractingDMC-*``, ``DrivingDistracted-v0``); cheap."""
+    from sb3_dsr.extras import MissingExtraError
+
     try:
         importlib.import_module("envs")
+    except MissingExtraError as error:  # the zoo without the envs extra: rl-zoo3 runs on the user's own envs
+        warnings.warn(
+            f"sb3-dsr: DistractingDMC-* and DrivingDistracted-v0 are not registered: {error}",
+            RuntimeWarning,
+            stacklevel=2,
+        )
     except ImportError as error:
         warnings.warn(
             f"sb3-dsr: the environment package 'envs' could not be imported ({error}); DistractingDMC and "
