@@ -30,7 +30,8 @@ SHARED_FIXTURE_MODULES = frozenset({"test_dmc_probe", "test_pad", "test_probe", 
 
 #: The layer of each test file (the package's layers: tests/test_imports.py FLOORS): library (the algorithms, the
 #: buffer, the augmentations: core install only), envs, zoo (rl-zoo3), research (grids, runner, report, probes,
-#: benchmarks, docs). A new test file joins one here; collection fails on a file without a layer.
+#: benchmarks, docs). A new test file joins one here (tests/test_imports.py fails on a file without a layer; such a
+#: file still runs in make test, in no --layer run).
 TEST_LAYERS = {
     "library": (
         "test_atomic test_augmentations test_buffers test_cores test_cpu_fast test_curl test_drq test_drq_dsr "
@@ -41,7 +42,7 @@ TEST_LAYERS = {
     "zoo": "test_eval_conditions test_zoo".split(),
     "research": (
         "test_dmc_probe test_docs test_gpu_check test_grids test_model_classes test_probe test_report test_runner "
-        "test_stats"
+        "test_stats test_toy_grids"
     ).split(),
 }
 LAYER_OF = {stem: layer for layer, stems in TEST_LAYERS.items() for stem in stems}
@@ -59,13 +60,9 @@ def pytest_configure(config: pytest.Config) -> None:
 
 def pytest_ignore_collect(collection_path, config: pytest.Config) -> bool | None:  # noqa: ANN001
     layer = config.getoption("--layer")
-    name = collection_path.name
-    if collection_path.suffix != ".py" or not name.startswith("test_"):
+    if collection_path.suffix != ".py" or not collection_path.name.startswith("test_"):
         return None
-    stem = collection_path.stem
-    if stem not in LAYER_OF:
-        raise pytest.UsageError(f"tests/{name} is on no layer: add it to TEST_LAYERS in conftest.py")
-    return True if layer is not None and LAYER_OF[stem] != layer else None
+    return True if layer is not None and LAYER_OF.get(collection_path.stem) != layer else None
 
 
 def pytest_runtest_setup(item: pytest.Item) -> None:

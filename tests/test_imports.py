@@ -345,3 +345,16 @@ def test_the_buffer_is_pickled_under_its_public_path() -> None:
     loaded = pickle.loads(data)
     assert type(loaded) is SequenceReplayBuffer and SequenceReplayBuffer.__module__ == "sb3_dsr.buffers"
     assert np.array_equal(loaded.sample(1).next_observations.numpy(), frames[1])
+
+
+def test_every_test_file_is_on_a_layer() -> None:
+    """conftest.py's TEST_LAYERS names every test file once, on one of the package's layers, so that
+    ``pytest --layer library`` (``make test-lib``) runs all the library's tests."""
+    import conftest
+
+    files = sorted(path.stem for path in (REPO / "tests").glob("test_*.py"))
+    listed = [stem for stems in conftest.TEST_LAYERS.values() for stem in stems]
+    assert sorted(set(listed)) == sorted(listed), "a test file is on two layers"
+    assert [stem for stem in files if stem not in listed] == [], "test files on no layer: add them to TEST_LAYERS"
+    assert [stem for stem in listed if stem not in files] == [], "TEST_LAYERS names files that do not exist"
+    assert set(conftest.TEST_LAYERS) == {"library", "envs", "zoo", "research"}

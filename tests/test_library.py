@@ -106,3 +106,12 @@ def test_import_envs_registers_its_footage_for_the_overlay():
     import envs  # noqa: F401
 
     assert footage.footage_source().__module__ == "envs"
+
+
+def test_the_saved_zip_table_and_the_zoo_table_name_the_same_algorithms():
+    """The library's table of saved zips (whose ``load`` hint names rl-zoo3's ``--algo``) and the zoo's table of
+    algorithms agree, so the library needs no import of the zoo for the hint."""
+    from sb3_dsr.common.persistence import MODEL_CLASSES
+    from sb3_dsr.zoo.registration import ALGORITHMS
+
+    assert {name: f"{module}:{cls}" for name, (module, cls, _) in MODEL_CLASSES.items()} == ALGORITHMS

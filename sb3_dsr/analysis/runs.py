@@ -21,6 +21,8 @@ from typing import Any
 
 import gymnasium as gym
 
+from sb3_dsr.common.persistence import MODEL_CLASSES  # the library's table: saved zips are its concern
+
 __all__ = [
     "MODEL_CLASSES",
     "MODEL_FILES",
@@ -34,15 +36,6 @@ __all__ = [
     "resolve_model",
 ]
 
-#: rl-zoo3 algorithm name -> (module, class, attributes that only this class saves in its zip). Listed most
-#: specific first: a zip is given the first class whose attributes it all has (every baseline saves DrQ's too).
-MODEL_CLASSES: dict[str, tuple[str, str, tuple[str, ...]]] = {
-    "drq_dsr": ("sb3_dsr.drq_dsr.drq_dsr", "DrQDSR", ("dsr_config",)),
-    "svea": ("sb3_dsr.svea.svea", "SVEA", ("svea_alpha", "svea_beta")),
-    "curl": ("sb3_dsr.curl.curl", "CURL", ("contrastive_lr",)),
-    "pad": ("sb3_dsr.pad.pad", "PAD", ("ss_lr",)),
-    "drq": ("sb3_dsr.drq.drq", "DrQ", ("n_q_augs", "n_target_augs")),
-}
 #: Which model file of a run folder to read: the final model or the best evaluation's.
 MODEL_FILES = ("final", "best")
 
@@ -102,7 +95,7 @@ def _algo_of_zip(zip_path: Path) -> str:
             return algo
     raise ProbeInputError(
         f"{zip_path} was saved by none of the classes the analyses know ({', '.join(MODEL_CLASSES)}): pass "
-        "--algo, or add its class to sb3_dsr.analysis.runs.MODEL_CLASSES."
+        "--algo, or add its class to sb3_dsr.common.persistence.MODEL_CLASSES."
     )
 
 
@@ -188,7 +181,7 @@ def resolve_model(path: str | Path, which: str = "final", algo: str | None = Non
     if algo not in MODEL_CLASSES:
         raise ProbeInputError(
             f"{path} was trained with {algo!r}, which the analyses cannot load (known: {', '.join(MODEL_CLASSES)}): "
-            "add it to sb3_dsr.analysis.runs.MODEL_CLASSES."
+            "add it to sb3_dsr.common.persistence.MODEL_CLASSES."
         )
     return ModelSpec(zip_path=zip_path, algo=algo, env_id=env_id, env_kwargs=env_kwargs, run_dir=run_dir)
 

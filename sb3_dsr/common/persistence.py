@@ -15,6 +15,7 @@ import zipfile
 from typing import Any
 
 __all__ = [
+    "MODEL_CLASSES",
     "SAVED_BY_KEY",
     "algorithm_name",
     "check_replay_buffer",
@@ -23,6 +24,16 @@ __all__ = [
     "not_this_algorithm_error",
     "saved_algorithm",
 ]
+
+#: rl-zoo3 algorithm name -> (module, class, attributes that only this class saves in its zip). Listed most
+#: specific first: a zip is given the first class whose attributes it all has (every baseline saves DrQ's too).
+MODEL_CLASSES: dict[str, tuple[str, str, tuple[str, ...]]] = {
+    "drq_dsr": ("sb3_dsr.drq_dsr.drq_dsr", "DrQDSR", ("dsr_config",)),
+    "svea": ("sb3_dsr.svea.svea", "SVEA", ("svea_alpha", "svea_beta")),
+    "curl": ("sb3_dsr.curl.curl", "CURL", ("contrastive_lr",)),
+    "pad": ("sb3_dsr.pad.pad", "PAD", ("ss_lr",)),
+    "drq": ("sb3_dsr.drq.drq", "DrQ", ("n_q_augs", "n_target_augs")),
+}
 
 #: The key of a model zip's ``data`` that names the sb3-dsr algorithm that saved it (e.g. ``"DrQDSR"``).
 SAVED_BY_KEY = "_sb3_dsr_algorithm"
@@ -64,7 +75,7 @@ def _zip_contents(path: str | os.PathLike | io.BufferedIOBase) -> tuple[dict[str
 
 def saved_algorithm(path: str | os.PathLike | io.BufferedIOBase) -> str | None:
     """The algorithm that saved a model zip: :data:`SAVED_BY_KEY`, else (a zip saved before sb3-dsr recorded it)
-    the class whose own attributes the zip holds (:data:`sb3_dsr.analysis.runs.MODEL_CLASSES`); ``None`` for
+    the class whose own attributes the zip holds (:data:`MODEL_CLASSES`); ``None`` for
     another zip (e.g. SB3's SAC)."""
     contents = _zip_contents(path)
     if contents is None:
@@ -73,8 +84,6 @@ def saved_algorithm(path: str | os.PathLike | io.BufferedIOBase) -> str | None:
     value = data.get(SAVED_BY_KEY)
     if isinstance(value, str):
         return value
-    from sb3_dsr.analysis.runs import MODEL_CLASSES  # an older zip: the attributes only its class saves
-
     for _module, name, attributes in MODEL_CLASSES.values():
         if all(attribute in data for attribute in attributes):
             return name
@@ -82,11 +91,7 @@ def saved_algorithm(path: str | os.PathLike | io.BufferedIOBase) -> str | None:
 
 
 def _load_hint(name: str) -> str:
-    try:
-        from sb3_dsr.zoo.registration import ALGORITHMS
-    except ImportError:  # pragma: no cover - the zoo subpackage is part of sb3_dsr
-        ALGORITHMS = {}
-    zoo = [key for key, target in ALGORITHMS.items() if target.rsplit(":", 1)[-1] == name]
+    zoo = [key for key, (_, class_name, _) in MODEL_CLASSES.items() if class_name == name]  # rl-zoo3's names
     hint = f"{name}.load(path) (from sb3_dsr import {name})"
     return hint + (f", or rl-zoo3's --algo {zoo[0]}" if zoo else "")
 
