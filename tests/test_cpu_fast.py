@@ -53,11 +53,12 @@ def test_fused_and_plain_paths_compute_the_same_function_and_gradients():
 
 
 def test_conv_relu_plain_path_is_relu_of_conv(fast_path_off):
-    """With the switch off, :func:`conv_relu` is exactly the public ops, in any layout."""
+    """With the switch off, nothing fuses and :func:`conv_relu` is exactly the public ops."""
     x = th.randn(2, 3, 9, 9).to(memory_format=th.channels_last)
     weight, bias = th.randn(4, 3, 3, 3), th.randn(4)
     expected = th.nn.functional.conv2d(x, weight, bias, 2).clamp_min(0)
-    assert th.equal(cpu_fast.conv_relu(x, weight, bias, 2), expected)
+    assert not cpu_fast.can_fuse(x)
+    assert th.equal(cpu_fast.conv_relu(x, weight, bias, 2, cpu_fast.can_fuse(x)), expected)
 
 
 def test_the_switch_sends_auto_precision_to_fp32_on_cpu(fast_path_off):

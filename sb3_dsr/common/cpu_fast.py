@@ -126,22 +126,22 @@ class ConvReLU(th.autograd.Function):
 
 
 def can_fuse(x: th.Tensor) -> bool:
-    """Whether :func:`conv_relu` fuses on ``x``: the switch is on, ``x`` is a channels_last CPU tensor, the op
-    exists, and (for bf16) the CPU runs bf16 natively (oneDNN's fused op has no bf16 kernel without AVX-512: it
-    raises; plain convolutions emulate bf16 there)."""
+    """Whether the convolutions of an encoder whose input is ``x`` (in channels_last layout, the encoder's
+    setting) may run fused: the switch is on, ``x`` is on the CPU, the op exists, and (for bf16) the CPU runs
+    bf16 natively (oneDNN's fused op has no bf16 kernel without AVX-512: it raises; plain convolutions emulate
+    bf16 there). Decided once per forward pass, on its input."""
     return (
         _enabled
         and x.device.type == "cpu"
-        and x.is_contiguous(memory_format=th.channels_last)
         and fused_conv_relu_available()
         and (x.dtype != th.bfloat16 or cpu_has_native_bf16())
     )
 
 
-def conv_relu(x: th.Tensor, weight: th.Tensor, bias: th.Tensor, stride: int, fuse: bool = True) -> th.Tensor:
-    """``ReLU(conv2d(x, weight, bias, stride))`` (no padding): fused (:class:`ConvReLU`) where :func:`can_fuse`
-    and ``fuse``, else the plain path."""
-    if fuse and can_fuse(x):
+def conv_relu(x: th.Tensor, weight: th.Tensor, bias: th.Tensor, stride: int, fused: bool) -> th.Tensor:
+    """``ReLU(conv2d(x, weight, bias, stride))`` (no padding): :class:`ConvReLU` if ``fused`` (see
+    :func:`can_fuse`), else the plain path, public torch ops."""
+    if fused:
         return ConvReLU.apply(x, weight, bias, stride)
     return F.conv2d(x, weight, bias, stride).relu_()
 

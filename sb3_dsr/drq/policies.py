@@ -142,14 +142,14 @@ class PixelEncoder(BaseFeaturesExtractor):
         """
         dtype = self.compute_dtype(observations.device)
         x = self.scale_input(observations, dtype)
-        fuse = self.fused_conv_relu and self.channels_last
+        fused = self.fused_conv_relu and self.channels_last and cpu_fast.can_fuse(x)
         for i, conv in enumerate(self.conv_layers[:n_layers]):
             weight = conv.weight.to(dtype)
             if i == 0 and observations.dtype == th.uint8:
                 weight = weight * (1.0 / 255.0)
             bias = conv.bias.to(dtype)
             stride = conv.stride[0]
-            x = conv_relu(x, weight, bias, stride, fuse=fuse)
+            x = conv_relu(x, weight, bias, stride, fused)
         return x
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
