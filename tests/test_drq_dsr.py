@@ -472,6 +472,7 @@ def test_non_finite_loss_names_the_term_and_step():
         model.learn(60)
 
 
+@pytest.mark.extra("envs")  # reacher-easy: DistractingDMC
 def test_a_window_longer_than_every_episode_is_refused_at_construction():
     """reacher-easy lasts 1000 physics steps = 250 agent steps at action repeat 4: seq_len=300 would leave every
     DSR term 0 (no window inside an episode), so it is refused, naming the episode length and the fix."""
