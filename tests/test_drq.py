@@ -16,10 +16,10 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 
-from envs.toy import PixelPointMassEnv
 from sb3_dsr import DrQ, SequenceReplayBuffer
 from sb3_dsr.common.checks import TrainStats
 from sb3_dsr.drq.policies import PixelEncoder, resolve_autocast_dtype
+from tests.toy_env import PixelPointMassEnv
 
 th.set_num_threads(1)
 
@@ -172,6 +172,9 @@ def test_determinism_same_seed_same_actions():
 
 
 def test_logs_every_loss_to_tensorboard(tmp_path):
+    pytest.importorskip("tensorboard", reason="TensorBoard logs need tensorboard (the zoo extra)")
+    for name in ("tqdm", "rich"):  # SB3's progress bar (the zoo extra)
+        pytest.importorskip(name, reason="SB3's progress bar needs tqdm and rich (the zoo extra)")
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     model = small_drq(learning_starts=20, tensorboard_log=str(tmp_path))

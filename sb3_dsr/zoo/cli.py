@@ -42,7 +42,7 @@ def _status() -> int:
     try:
         print(f"rl-zoo3: {importlib.metadata.version('rl-zoo3')}")
     except importlib.metadata.PackageNotFoundError:
-        print("rl-zoo3: not installed (pip install 'rl-zoo3>=2.8,<3')")
+        print('rl-zoo3: not installed (sb3-dsr\'s zoo extra: pip install "sb3-dsr[zoo]")')
     try:
         print(f"hyperparameters: {hyperparams_dir()}")
     except FileNotFoundError as error:
@@ -86,6 +86,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             removed = hook.uninstall_pth(directory)
             print(f"removed {removed}" if removed else f"no {hook.PTH_NAME} there")
         return 0
+    from sb3_dsr.extras import MissingExtraError, require_extra
+
+    try:
+        require_extra("zoo", f"python -m sb3_dsr.zoo {command}")
+    except MissingExtraError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
     from sb3_dsr.zoo.experiment import Launch, resume, run_rl_zoo3
     from sb3_dsr.zoo.runs import ResumeError
 

@@ -50,15 +50,24 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
 
-import rl_zoo3.exp_manager as zoo_exp_manager
-from rl_zoo3.exp_manager import ExperimentManager
+from sb3_dsr.extras import require_extra
 
+try:
+    import rl_zoo3.exp_manager as zoo_exp_manager
+    from rl_zoo3.exp_manager import ExperimentManager
+except ImportError:
+    require_extra("zoo", "sb3_dsr.zoo (rl-zoo3 runs of the sb3-dsr algorithms)")  # names the extra if missing
+    raise
+
+from sb3_dsr.common.cpu_fast import reuse_freed_memory
 from sb3_dsr.common.provenance import machine_record
 from sb3_dsr.zoo.conditions import DEFAULT_EVAL_SEED, EvalCondition, layered_kwargs, parse_eval_conditions
 from sb3_dsr.zoo.registration import (
     ALGORITHMS,
+    algorithm_class,
     hyperparams_file,
     register_algorithms,
+    register_deployment_adaptation,
     register_envs,
 )
 from sb3_dsr.zoo.runs import ResumeError, ResumePoint, prepare_for_resume, read_run_file, write_run_file
@@ -277,15 +286,14 @@ class DSRExperimentManager(ExperimentManager):
         callbacks = self.callbacks
         eval_callback: AtomicEvalCallback | None = None
         eval_class: type[AtomicEvalCallback] = AtomicEvalCallback
-        adapt = self.algo == "pad" and bool(self.sb3_dsr.yaml_extras.get("eval_adaptation", True))
-        if adapt:
-            from sb3_dsr.pad.adaptation import AdaptationEvalMixin
-
-            class AdaptingAtomicEvalCallback(AdaptationEvalMixin, AtomicEvalCallback):
-                """The atomic evaluation log of a PAD run, evaluating with policy adaptation during deployment."""
-
-            eval_class = AdaptingAtomicEvalCallback
-            print("pad: evaluations adapt the encoder on the evaluation env (policy adaptation during deployment)")
+        # An algorithm that adapts during deployment (PAD) names the mixin its evaluations take.
+        mixin = getattr(algorithm_class(self.algo), "deployment_eval_mixin", None)
+        if mixin is not None and bool(self.sb3_dsr.yaml_extras.get("eval_adaptation", True)):
+            eval_class = type("AdaptingAtomicEvalCallback", (mixin, AtomicEvalCallback), {"__module__": __name__})
+            print(
+                f"{self.algo}: evaluations adapt the encoder on the evaluation env (policy adaptation during "
+                "deployment)"
+            )
         for index, callback in enumerate(callbacks):
             if type(callback) is EvalCallback:  # subclasses (hyperparameter search's TrialEvalCallback) are kept
                 directory = os.path.dirname(callback.log_path) if callback.log_path else None
@@ -369,7 +377,12 @@ class DSRExperimentManager(ExperimentManager):
 
     def learn(self, model: Any) -> None:
         """rl-zoo3's; a resumed run continues its step count (SB3's ``reset_num_timesteps=False``), so it ends
-        at the same total as an uninterrupted run and its checkpoints and evaluations keep their step numbers."""
+        at the same total as an uninterrupted run and its checkpoints and evaluations keep their step numbers.
+
+        A run of an sb3-dsr algorithm on CPU owns its process, so it opts in to glibc's malloc keeping freed
+        memory (:func:`sb3_dsr.common.cpu_fast.reuse_freed_memory`; ``SB3_DSR_MALLOC_TUNING=0`` opts out)."""
+        if self.sb3_dsr is not None and model.device.type == "cpu":
+            reuse_freed_memory()
         if self.sb3_dsr is None or self.sb3_dsr.launch.resume is None:
             return super().learn(model)
         # rl-zoo3's learn() (2.8, 2.9) with the step count continued: it cannot pass reset_num_timesteps, and the
@@ -483,6 +496,9 @@ def run_rl_zoo3(command: str, argv: Sequence[str], launch: Launch | None = None)
 
     register_algorithms(rl_zoo3.utils.ALGOS)
     register_samplers(rl_zoo3.hyperparams_opt.HYPERPARAMS_SAMPLER, rl_zoo3.hyperparams_opt.HYPERPARAMS_CONVERTER)
+    saved_algos = dict(rl_zoo3.utils.ALGOS)
+    if command != "train":  # an evaluation: PAD adapts during deployment, as the paper evaluates it
+        register_deployment_adaptation(rl_zoo3.utils.ALGOS)
     register_envs()
     module_name, function_name = ENTRY_POINTS[command].split(":")
     module = importlib.import_module(module_name)
@@ -495,6 +511,7 @@ def run_rl_zoo3(command: str, argv: Sequence[str], launch: Launch | None = None)
         getattr(module, function_name)()
     finally:
         sys.argv = saved_argv
+        rl_zoo3.utils.ALGOS.update(saved_algos)
         if command == "train":
             module.ExperimentManager = saved_manager
 

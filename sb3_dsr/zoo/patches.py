@@ -7,7 +7,8 @@
   public ``--gym-packages envs`` is not needed on the command line;
 * :func:`patch_rl_zoo3_exp_manager`: makes ``rl_zoo3.exp_manager.ExperimentManager`` name
   :class:`~sb3_dsr.zoo.experiment.DSRExperimentManager`, a subclass that behaves exactly as rl-zoo3's class
-  for every other algorithm. No method of rl-zoo3's own class is replaced;
+  for every other algorithm. No method of rl-zoo3's own class is replaced. When the process runs rl-zoo3's
+  ``enjoy`` or ``record_video``, the ``ALGOS`` entry of PAD also becomes one that loads adapting models;
 * :func:`patch_rl_zoo3_hyperparams_opt`: adds our Optuna samplers (:mod:`sb3_dsr.zoo.samplers`) to
   ``rl_zoo3.hyperparams_opt.HYPERPARAMS_SAMPLER`` and ``HYPERPARAMS_CONVERTER``, which ``-optimize`` reads.
 
@@ -20,7 +21,12 @@ from __future__ import annotations
 import sys
 from typing import Any
 
-from sb3_dsr.zoo.registration import register_algorithms, register_envs
+from sb3_dsr.zoo.registration import (
+    main_is_rl_zoo3_evaluator,
+    register_algorithms,
+    register_deployment_adaptation,
+    register_envs,
+)
 
 __all__ = ["patch_rl_zoo3_exp_manager", "patch_rl_zoo3_hyperparams_opt", "patch_rl_zoo3_utils"]
 
@@ -36,7 +42,15 @@ def patch_rl_zoo3_exp_manager(module: Any) -> None:
 
     When :mod:`sb3_dsr.zoo.experiment` is itself the module that imports rl-zoo3, its class does not exist
     yet; that module then binds the name itself once the class is defined.
+
+    ``python -m rl_zoo3.enjoy`` and ``record_video`` import this module from their own code, once Python has
+    made them ``__main__`` (``rl_zoo3.utils`` is imported earlier, with the ``rl_zoo3`` package): here the
+    ``ALGOS`` entry of PAD becomes one whose models adapt during deployment once loaded.
     """
+    if main_is_rl_zoo3_evaluator():
+        import rl_zoo3.utils
+
+        register_deployment_adaptation(rl_zoo3.utils.ALGOS)
     experiment = sys.modules.get("sb3_dsr.zoo.experiment")
     if experiment is not None and not hasattr(experiment, "DSRExperimentManager"):
         return  # being defined right now (it imported rl-zoo3): it binds the name at its end
