@@ -50,7 +50,6 @@ __all__ = [
     "VIDEO_MODES",
     "DMCGBVideos",
     "check_dmcgb_dir",
-    "clear_video_cache",
     "colour_set",
     "decode_resized",
     "dm_control_scene",
@@ -317,12 +316,6 @@ def decode_resized(path: str | os.PathLike, shape: tuple[int, int]) -> np.ndarra
 
 _VIDEO_LOCK = threading.RLock()
 _VIDEO_CACHE: OrderedDict[tuple, np.ndarray] = OrderedDict()
-
-
-def clear_video_cache() -> None:
-    """Forget the decoded DMC-GB videos held in this process."""
-    with _VIDEO_LOCK:
-        _VIDEO_CACHE.clear()
 
 
 class DMCGBVideos(Sequence[np.ndarray]):

@@ -4,8 +4,8 @@ Both references are SAC from pixels with the same settings that DrQ does not hav
 own EMA rate (``encoder_tau``, 0.05, against the Q heads' ``tau``, 0.01), a temperature with its own learning
 rate (1e-4), one augmented copy per observation and next observation, and a random crop from frames rendered
 larger (100x100 to 84x84) where DrQ shifts 84x84 frames. :class:`BaselineDrQ` adds those as named options to
-:class:`~sb3_dsr.drq.drq.DrQ`; everything else (encoder, policy layout, precision, frame-once buffer, the update
-pieces, logging, persistence) is DrQ's.
+:class:`~sb3_dsr.drq.drq.DrQ` (whose update pieces read them: ``augment``, ``_update_target_if_due``); everything
+else (encoder, policy layout, precision, frame-once buffer, logging, persistence) is DrQ's.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.utils import polyak_update
 
-from sb3_dsr.augmentations import center_crop, crop_shape, cropped_copies
+from sb3_dsr.augmentations import center_crop, crop_shape
 from sb3_dsr.drq.drq import DrQ
 from sb3_dsr.drq.policies import CnnPolicy, DrQPolicy, PixelEncoder
 
@@ -231,33 +231,15 @@ class BaselineDrQ(DrQ):
             for group in self.ent_coef_optimizer.param_groups:
                 group["lr"] = self.ent_coef_lr
 
-    def augment(self, observations: th.Tensor, n_copies: int) -> th.Tensor:
-        """(B, C, H, W) -> (n_copies * B, C, h, w): DrQ's shifts, or with ``augmentation="crop"`` the references'
-        random ``crop_size`` windows, ``n_copies`` independent ones per image, copy-major."""
-        if self.augmentation == "crop":
-            return cropped_copies(observations, self.crop_size, n_copies)
-        return super().augment(observations, n_copies)
-
     def _optimizers(self) -> list[th.optim.Optimizer]:
         optimizers = super()._optimizers()
         if self.ent_coef_lr is not None and self.ent_coef_optimizer is not None:
             optimizers.remove(self.ent_coef_optimizer)  # a fixed temperature lr is kept out of the schedule
         return optimizers
 
-    def _update_target_if_due(self) -> None:
-        """Every ``target_update_interval`` steps: Q heads by ``tau``, the encoder by ``encoder_tau`` (CURL's and
-        PAD's two rates), BatchNorm running statistics copied."""
-        if self.encoder_tau is None:
-            super()._update_target_if_due()
-            return
-        if self._n_updates % self.target_update_interval == 0:
-            polyak_update(self.critic.q_networks.parameters(), self.critic_target.q_networks.parameters(), self.tau)
-            polyak_update(self.critic.encoder.parameters(), self.critic_target.encoder.parameters(), self.encoder_tau)
-            polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
-
     def _copy_batch_norm_stats_if_due(self) -> None:
         """On target-update steps, copy the BatchNorm running statistics again after the auxiliary update, whose
         encoder pass (after the target update, in the references' order) moved the critic's: the target then
         holds the statistics of the finished step, as SAC's does."""
-        if self._n_updates % self.target_update_interval == 0:
+        if self._is_due(self.target_update_interval):
             polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)

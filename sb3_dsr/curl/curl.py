@@ -13,6 +13,7 @@ from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from sb3_dsr.common.baseline import BaselineDrQ
 from sb3_dsr.common.checks import TrainStats
 from sb3_dsr.curl.contrastive import BilinearSimilarity, info_nce_loss
+from sb3_dsr.drq.drq import step
 from sb3_dsr.drq.policies import CnnPolicy, DrQPolicy
 
 __all__ = ["CURL"]
@@ -223,7 +224,7 @@ class CURL(BaselineDrQ):
             keys = self.key_encoder(positives)
         return self.similarity(queries, keys)
 
-    def _drq_step(
+    def _update(
         self,
         observations: th.Tensor,
         actions: th.Tensor,
@@ -232,10 +233,12 @@ class CURL(BaselineDrQ):
         dones: th.Tensor,
         stats: TrainStats,
     ) -> None:
+        """One CURL gradient step (CURL's ``update``): DrQ's SAC update, then the contrastive update when due on the
+        critic's augmented observations (anchors) and fresh augmentations of them (positives)."""
         obs_aug = self.augment(observations, self.n_q_augs)  # (M*B, C, h, w); the first copy is the anchor
         next_obs_aug = self.augment(next_observations, self.n_target_augs)
         self._sac_update(obs_aug, actions, next_obs_aug, rewards, dones, stats)
-        if self._n_updates % self.contrastive_update_interval == 0:
+        if self._is_due(self.contrastive_update_interval):
             batch = actions.shape[0]
             self._contrastive_step(obs_aug[:batch], self.augment(observations, 1), stats)
         self._copy_batch_norm_stats_if_due()
@@ -247,11 +250,7 @@ class CURL(BaselineDrQ):
         optimizers = [self.contrastive_optimizer]
         if self.contrastive_encoder_optimizer is not None:
             optimizers.append(self.contrastive_encoder_optimizer)
-        for optimizer in optimizers:
-            optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        for optimizer in optimizers:
-            optimizer.step()
+        step(loss, *optimizers)
         accuracy = (logits.detach().argmax(dim=1) == th.arange(logits.shape[0], device=logits.device)).float()
         stats.add(self._n_updates, curl_loss=loss, curl_accuracy=accuracy.mean())
 

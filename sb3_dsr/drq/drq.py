@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import pathlib
+from collections.abc import Sequence
 from typing import Any, ClassVar, TypeVar
 
 import torch as th
@@ -14,7 +15,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import polyak_update
 
-from sb3_dsr.augmentations import shifted_copies
+from sb3_dsr.augmentations import cropped_copies, shifted_copies
 from sb3_dsr.buffers import SequenceReplayBuffer
 from sb3_dsr.common.atomic import atomic_path
 from sb3_dsr.common.checks import TrainStats
@@ -22,6 +23,30 @@ from sb3_dsr.common.memory import reuse_freed_memory
 from sb3_dsr.drq.policies import CnnPolicy, DrQPolicy, check_image_observation_space
 
 SelfDrQ = TypeVar("SelfDrQ", bound="DrQ")
+
+
+def step(loss: th.Tensor, *optimizers: th.optim.Optimizer) -> None:
+    """One optimisation step of ``loss``: every optimizer's gradients cleared, one backward, each one stepped."""
+    for optimizer in optimizers:
+        optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    for optimizer in optimizers:
+        optimizer.step()
+
+
+def q_regression_loss(q_values: Sequence[th.Tensor], target_q: th.Tensor) -> th.Tensor:
+    """DrQ's critic regression: the batch-mean squared error to the target, summed over the Q heads and over
+    the augmented copies (a sum, not an average, over the copies, as in DrQ's paper and code).
+
+    :param q_values: one (M*B, 1) tensor per Q head, M copies of the B observations, copy-major.
+    :param target_q: (B, 1) targets, shared by all copies.
+    :return: a scalar, ``sum_heads sum_copies mean_b (Q - target)^2``.
+    """
+    loss = target_q.new_zeros(())
+    for q in q_values:
+        squared_error = (q.view(-1, target_q.shape[0]) - target_q.view(1, -1)).square()  # (M, B)
+        loss = loss + squared_error.mean(dim=1).sum()
+    return loss
 
 
 def refuse_sac_only_arguments(
@@ -119,6 +144,11 @@ class DrQ(SAC):
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"CnnPolicy": CnnPolicy, "DrQPolicy": DrQPolicy}
     policy: DrQPolicy
+    #: What the baselines (:class:`~sb3_dsr.common.baseline.BaselineDrQ`) set per model; DrQ's settings here:
+    #: the random shift, and one EMA rate (``tau``) for the whole target critic.
+    augmentation: str = "shift"
+    crop_size: tuple[int, int] = (84, 84)
+    encoder_tau: float | None = None
 
     def __init__(
         self,
@@ -220,14 +250,21 @@ class DrQ(SAC):
                 [self.log_ent_coef], lr=self.lr_schedule(1), betas=self.ent_coef_betas
             )
 
-    # --- the update, one explicit piece at a time (DrQ-v2 style) ---
+    # --- the update (DrQ-v2's update_critic / update_actor / update) ---
+    #
+    # train() samples a minibatch and calls _update(), one gradient step that reads top to bottom. Each algorithm
+    # writes its own _update (CURL, PAD, SVEA and DrQDSR in their modules) from the pieces below, which every
+    # algorithm shares and none overrides.
 
     def augment(self, observations: th.Tensor, n_copies: int) -> th.Tensor:
-        """(B, C, H, W) -> (n_copies * B, C, H, W): ``n_copies`` independent random shifts of each image, copy-major.
+        """(B, C, H, W) -> (n_copies * B, C, h, w): ``n_copies`` independent random shifts of each image (with
+        ``augmentation="crop"``, a baseline's option: random ``crop_size`` windows), copy-major.
 
         The copies are read straight from ``observations`` (no repeated copy is made) and come out in the
         encoder's channels_last layout.
         """
+        if self.augmentation == "crop":
+            return cropped_copies(observations, self.crop_size, n_copies)
         if self.augmentation_pad == 0 and n_copies == 1:
             return observations
         batch = observations.shape[0]
@@ -238,6 +275,20 @@ class DrQ(SAC):
         if self.log_ent_coef is not None:
             return th.exp(self.log_ent_coef.detach())
         return self.ent_coef_tensor
+
+    def _is_due(self, interval: int) -> bool:
+        """Whether this gradient step (``_n_updates``, counted from 0) is one of every ``interval``."""
+        return self._n_updates % interval == 0
+
+    def _encode_next(self, next_obs_aug: th.Tensor, target_encoder: bool = True) -> tuple[th.Tensor, th.Tensor]:
+        """Without gradient, the (K*B, L) latents of the K augmented next observations: the online encoder's (they
+        draw the next actions) and the target encoder's (the target Q heads read them; ``target_encoder=False``
+        reads the online latents there too, the DSR authors' code)."""
+        with th.no_grad():
+            next_latent = self.policy.encoder(next_obs_aug)
+            if not target_encoder:
+                return next_latent, next_latent
+            return next_latent, self.critic_target.encoder(next_obs_aug)
 
     def _target_q(
         self,
@@ -261,48 +312,37 @@ class DrQ(SAC):
             return rewards + (1.0 - dones) * self.gamma * next_v
 
     def _critic_loss(self, latent: th.Tensor, actions: th.Tensor, target_q: th.Tensor) -> th.Tensor:
-        """DrQ's critic loss: the MSE to the target summed over Q heads and over the M augmented copies.
+        """DrQ's critic loss, :func:`q_regression_loss` of the Q heads on the M copies.
 
-        latent: (M*B, L) with gradient into the encoder; actions: (B, A); target_q: (B, 1). As in DrQ's paper and
-        code, each copy adds its own batch-mean MSE (a sum, not an average, over the copies).
+        latent: (M*B, L) with gradient into the encoder; actions: (B, A); target_q: (B, 1).
         """
         n_copies = latent.shape[0] // actions.shape[0]
-        actions = actions.repeat(n_copies, 1)  # (M*B, A)
-        loss = latent.new_zeros(())
-        for q in self.critic.q_values(latent, actions):  # each (M*B, 1)
-            squared_error = (q.view(n_copies, -1) - target_q.view(1, -1)).square()  # (M, B)
-            loss = loss + squared_error.mean(dim=1).sum()
-        return loss
+        return q_regression_loss(self.critic.q_values(latent, actions.repeat(n_copies, 1)), target_q)
 
     def _actor_and_temperature_step(self, latent: th.Tensor, ent_coef: th.Tensor, stats: TrainStats) -> None:
         """SAC's actor loss on a detached latent (B, L), then the temperature loss."""
         actions_pi, log_prob = self.actor.action_log_prob(latent)
         q_pi = th.cat(self.critic.q_values(latent, actions_pi), dim=1).min(dim=1, keepdim=True).values
         actor_loss = (ent_coef * log_prob - q_pi).mean()
-        self.actor.optimizer.zero_grad(set_to_none=True)
-        actor_loss.backward()
-        self.actor.optimizer.step()
+        step(actor_loss, self.actor.optimizer)
         stats.add(self._n_updates, actor_loss=actor_loss, entropy=-log_prob.detach().mean())
         if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
             ent_coef_loss = -(self.log_ent_coef * (log_prob.detach() + self.target_entropy)).mean()
-            self.ent_coef_optimizer.zero_grad(set_to_none=True)
-            ent_coef_loss.backward()
-            self.ent_coef_optimizer.step()
+            step(ent_coef_loss, self.ent_coef_optimizer)
             stats.add(self._n_updates, ent_coef_loss=ent_coef_loss)
 
-    def _critic_step(self, loss: th.Tensor) -> None:
-        self.critic.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        self.critic.optimizer.step()
-
-    def _is_actor_step(self) -> bool:
-        return self._n_updates % self.actor_update_interval == 0
-
     def _update_target_if_due(self) -> None:
-        if self._n_updates % self.target_update_interval == 0:
+        """Every ``target_update_interval`` steps, the target critic's EMA: encoder and Q heads at ``tau`` (DrQ's),
+        or with ``encoder_tau`` (CURL's and PAD's two rates) the Q heads at ``tau`` and the encoder at
+        ``encoder_tau``; BatchNorm running statistics are copied, not averaged, as SAC does (SB3 issue #996)."""
+        if not self._is_due(self.target_update_interval):
+            return
+        if self.encoder_tau is None:
             polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
-            # BatchNorm running statistics are copied, not averaged, as SAC does (SB3 issue #996).
-            polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
+        else:
+            polyak_update(self.critic.q_networks.parameters(), self.critic_target.q_networks.parameters(), self.tau)
+            polyak_update(self.critic.encoder.parameters(), self.critic_target.encoder.parameters(), self.encoder_tau)
+        polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
 
     def _optimizers(self) -> list[th.optim.Optimizer]:
         optimizers = [self.actor.optimizer, self.critic.optimizer]
@@ -322,11 +362,11 @@ class DrQ(SAC):
         stats = self._begin_train()
         for _ in range(gradient_steps):
             data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
-            self._drq_step(data.observations, data.actions, data.next_observations, data.rewards, data.dones, stats)
+            self._update(data.observations, data.actions, data.next_observations, data.rewards, data.dones, stats)
             self._n_updates += 1
         self._record_stats(stats)
 
-    def _drq_step(
+    def _update(
         self,
         observations: th.Tensor,
         actions: th.Tensor,
@@ -335,6 +375,7 @@ class DrQ(SAC):
         dones: th.Tensor,
         stats: TrainStats,
     ) -> None:
+        """One DrQ gradient step: M augmented copies of o_t for the critic loss, K of o_{t+1} for its target."""
         obs_aug = self.augment(observations, self.n_q_augs)  # (M*B, C, H, W)
         next_obs_aug = self.augment(next_observations, self.n_target_augs)  # (K*B, C, H, W)
         self._sac_update(obs_aug, actions, next_obs_aug, rewards, dones, stats)
@@ -348,20 +389,18 @@ class DrQ(SAC):
         dones: th.Tensor,
         stats: TrainStats,
     ) -> None:
-        """Critic, actor (when due) and target (when due) updates of one gradient step, on the augmented batches
-        (copy-major: ``obs_aug`` holds M copies of the B observations, ``next_obs_aug`` K copies of the next ones).
-        Algorithms with an auxiliary loss call it and then reuse the same augmented images for their own step."""
+        """DrQ's gradient step on augmented images (copy-major: ``obs_aug`` holds M copies of the B observations,
+        ``next_obs_aug`` K copies of the next ones): the critic's update, the actor's when due, the target's when
+        due. CURL and PAD call it, then their auxiliary update on the same images."""
         batch = actions.shape[0]
         ent_coef = self._current_ent_coef()
         latent = self.policy.encoder(obs_aug)  # (M*B, L), trains the encoder
-        with th.no_grad():
-            next_latent = self.policy.encoder(next_obs_aug)  # (K*B, L)
-            next_target_latent = self.critic_target.encoder(next_obs_aug)  # (K*B, L)
+        next_latent, next_target_latent = self._encode_next(next_obs_aug)  # (K*B, L) each
         target_q = self._target_q(next_latent, next_target_latent, rewards, dones, ent_coef)
         critic_loss = self._critic_loss(latent, actions, target_q)
-        self._critic_step(critic_loss)
+        step(critic_loss, self.critic.optimizer)
         stats.add(self._n_updates, critic_loss=critic_loss, ent_coef=ent_coef)
-        if self._is_actor_step():
+        if self._is_due(self.actor_update_interval):
             self._actor_and_temperature_step(latent[:batch].detach(), ent_coef, stats)
         self._update_target_if_due()
 

@@ -29,7 +29,7 @@ __all__ = ["CHOICES", "PRESETS", "DSRConfig"]
 CHOICES: dict[str, tuple[str, ...]] = {
     "distance": ("mse", "smooth_l1"),
     "phase_distance": ("wrapped", "raw"),
-    "forward_objective": ("seq", "one", "one_and_seq"),
+    "forward_objective": ("seq", "one_and_seq"),
     "forward_target": ("target_encoder", "online"),
     "overshooting": ("open_loop", "reference"),
     "kl_reduction": ("sum", "mean"),
@@ -40,7 +40,6 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "inverse_input": ("pairs", "window"),
     "adaptive_pi_old": ("previous_actor", "ema_actor", "buffer_action"),
     "adaptive_clip": ("paper", "reference"),
-    "adaptive_rho": ("mean_of_ratios", "ratio_of_means"),
     "adaptive_timing": ("before_actor_update", "after_actor_update"),
     "encoder_update": ("separate", "joint"),
     "critic_target_encoder": ("target", "online"),
@@ -54,7 +53,10 @@ _INT_FIELDS: dict[str, int] = {  # field -> smallest allowed value
     "dynamics_hidden_dim": 1,
 }
 _WEIGHT_FIELDS = ("reward_weight", "inverse_weight", "forward_weight", "reconstruction_weight")
-_BOOL_FIELDS = ("use_reward", "use_inverse", "use_forward", "adaptive_per_sample", "reward_discount_gamma")
+_BOOL_FIELDS = ("use_reward", "use_inverse", "use_forward", "reward_discount_gamma")
+#: Options removed since a model zip may have been saved (no preset, YAML, grid or documented experiment set
+#: them), with the one value the code still computes.
+_REMOVED_OPTIONS: dict[str, Any] = {"adaptive_rho": "mean_of_ratios", "adaptive_per_sample": True}
 
 
 @dataclass(frozen=True)
@@ -112,7 +114,7 @@ class DSRConfig:
     # --- forward model (eq. 6-8, 14-15) --------------------------------------------------------------
     forward_objective: str = "seq"
     """Which KL terms f_dm holds. ``"seq"``: eq. 8 / J^seq of eq. 7, the single latent-overshooting KL at t+T.
-    ``"one"``: J^one of eq. 6, the one-step KL at t+1 only. ``"one_and_seq"``: both, summed (the authors' code)."""
+    ``"one_and_seq"``: J^one of eq. 6 (the one-step KL at t+1) and J^seq, summed (the authors' code)."""
 
     forward_target: str = "target_encoder"
     """Input of the state model q in every KL term (``z_bar`` of eq. 6-7). ``"target_encoder"`` (the paper:
@@ -197,16 +199,6 @@ class DSRConfig:
     adaptive_clip: str = "paper"
     """``"paper"``: delta = min(rho, clip(rho, 1-eps, 1+eps)) (eq. 16). ``"reference"``: every ratio
     |c / (pi_new - pi_old)| is clamped to [0, 1.5] before the mean over action dimensions (the authors' code)."""
-
-    adaptive_rho: str = "mean_of_ratios"
-    """rho of eq. 17: ``"mean_of_ratios"``, the mean over action dimensions of |c / (pi_new_i - pi_old_i)|
-    (eq. 17 as written); ``"ratio_of_means"``, c / mean_i |pi_new_i - pi_old_i| (not dominated by the action
-    dimension that moved least)."""
-
-    adaptive_per_sample: bool = True
-    """``True``: one rho and delta per window start z_t (eq. 16-17 are written per time step t), each weighting
-    its own window's KL; ``False``: one delta for the batch (rho averaged over batch and action dimensions,
-    then clipped: dominated by the sample whose action moved least)."""
 
     adaptive_timing: str = "before_actor_update"
     """When delta is computed, on the latent z_t of each window's start. ``"before_actor_update"``: before this
@@ -302,17 +294,10 @@ class DSRConfig:
                 "DSRConfig: use_reward, use_inverse and use_forward are all False, so there is no DSR loss; "
                 "enable at least one, or train plain DrQ instead"
             )
-        if self.use_forward and self.forward_objective != "one" and self.seq_len < 2:
+        if self.use_forward and self.seq_len < 2:
             raise ValueError(
-                f"DSRConfig.seq_len must be >= 2 with forward_objective={self.forward_objective!r} (the "
-                f"overshooting term predicts t+T from t, T > 1); got seq_len={self.seq_len}. Use "
-                "forward_objective='one' for T=1"
-            )
-        if self.use_forward and self.overshooting == "reference" and self.forward_objective == "one":
-            raise ValueError(
-                "DSRConfig: overshooting='reference' describes the multi-step rollout, which "
-                "forward_objective='one' does not compute; use forward_objective='seq' or 'one_and_seq', "
-                "or overshooting='open_loop'"
+                f"DSRConfig.seq_len must be >= 2 with use_forward=True (the overshooting term predicts t+T from t, "
+                f"T > 1); got seq_len={self.seq_len}. Raise seq_len or pass use_forward=False"
             )
         if self.adaptive_timing == "after_actor_update" and self.encoder_update == "joint":
             raise ValueError(
@@ -332,6 +317,25 @@ class DSRConfig:
             raise ValueError(f"DSRConfig.{name} must be finite, got {value}")
         object.__setattr__(self, name, value)
         return value
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        """Unpickle (a model zip's ``dsr_config``), also one saved before options were removed: a removed option
+        at the value every run used is dropped, any other value is refused, naming it."""
+        state = dict(state)
+        for name, kept in _REMOVED_OPTIONS.items():
+            value = state.pop(name, kept)
+            if value != kept:
+                raise ValueError(
+                    f"This DSRConfig was saved with {name}={value!r}, an option that is no longer "
+                    f"implemented (only {name}={kept!r} is: docs/algorithms.md lists the removed options). Load it "
+                    "with the sb3-dsr version that saved it."
+                )
+        if state.get("forward_objective") == "one":
+            raise ValueError(
+                "This DSRConfig was saved with forward_objective='one', which is no longer implemented "
+                "(docs/algorithms.md lists the removed options). Load it with the sb3-dsr version that saved it."
+            )
+        self.__dict__.update(state)
 
     # --- derived sizes -------------------------------------------------------------------------
     @property
@@ -354,7 +358,7 @@ class DSRConfig:
         """The window positions whose latent the KL terms compare against (1 and/or T), in order."""
         if not self.use_forward:
             return ()
-        return {"seq": (self.seq_len,), "one": (1,), "one_and_seq": (1, self.seq_len)}[self.forward_objective]
+        return (1, self.seq_len) if self.forward_objective == "one_and_seq" else (self.seq_len,)
 
     @property
     def target_positions(self) -> tuple[int, ...]:

@@ -15,7 +15,7 @@ from stable_baselines3.common.utils import polyak_update
 from sb3_dsr.augmentations import random_shifts, shifted_copies
 from sb3_dsr.buffers import TransitionWindows
 from sb3_dsr.common.checks import TrainStats
-from sb3_dsr.drq.drq import DrQ
+from sb3_dsr.drq.drq import DrQ, step
 from sb3_dsr.drq.policies import CnnPolicy, DrQActor, DrQPolicy
 from sb3_dsr.drq_dsr.config import DSRConfig
 from sb3_dsr.drq_dsr.heads import DSRHeads
@@ -219,23 +219,152 @@ class DrQDSR(DrQ):
             return
         stats = self._begin_train()
         self.dsr_heads.train(True)
-        step = self._joint_step if self.dsr_config.encoder_update == "joint" else self._separate_step
+        update = self._joint_update if self.dsr_config.encoder_update == "joint" else self._separate_update
         for _ in range(gradient_steps):
-            # The authors' code runs two full minibatch updates per agent step ("reference" preset).
+            # minibatches_per_step full updates (critic, actor, DSR, target) per gradient step: 1 in Algorithm 1,
+            # 2 in the authors' code ("reference" preset). All of them see the same _n_updates, as the authors'
+            # loop, which runs its update twice per agent step under one step counter, tests its
+            # "step % actor_update_freq" for both minibatches: the actor and the target, due every 2 gradient
+            # steps, are then updated twice on even steps and not on odd ones (0, 2, 0, 2 actor updates per
+            # train(1)), on average once per step as in DrQ.
             for _ in range(self.dsr_config.minibatches_per_step):
                 # contiguous=False: overlapping views of each window's distinct frames, half the copying;
-                # the step only reads them (shifts and casts make new tensors).
+                # the update only reads them (shifts and casts make new tensors).
                 windows = self.replay_buffer.sample_transition_windows(
                     batch_size, self.dsr_config.window_length, env=self._vec_normalize_env, contiguous=False
                 )
-                step(windows, stats)
+                update(windows, stats)
             self._n_updates += 1
         self._record_stats(stats)
 
-    # --- pieces of the update ---
+    # --- the two updates, "separate" (Algorithm 1's order) and "joint", and the stages they share ---
+
+    def _separate_update(self, windows: TransitionWindows, stats: TrainStats) -> None:
+        """Algorithm 1, lines 14-15 ("Train the Actor-Critic", then "Train the auxiliary task"): the critic's
+        update, the actor's, then the DSR loss on freshly shifted window encodings through the updated encoder,
+        stepped by ``dsr_optimizer`` (heads and encoder, with Adam state of its own)."""
+        cfg, batch, pad = self.dsr_config, windows.offsets.shape[0], self.augmentation_pad
+        rows, offsets = th.arange(batch, device=self.device), windows.offsets
+        n_q, n_target = self.n_q_augs, self.n_target_augs
+        ent_coef = self._current_ent_coef()
+
+        # 1. The critic (DrQ's update): M shifted copies of o_t with gradient, K of o_{t+1} for the target; o_t
+        #    is window position `offset`, o_{t+1} position `offset + 1`.
+        sources = (rows.repeat(n_q + n_target), th.cat([offsets.repeat(n_q), (offsets + 1).repeat(n_target)]))
+        critic_images = shifted_copies(windows.observations, sources, pad)  # ((M + K) B, C, H, W)
+        latent = self.policy.encoder(critic_images[: n_q * batch])  # (M B, L)
+        next_latent, next_target_latent = self._encode_next(
+            critic_images[n_q * batch :], target_encoder=cfg.critic_target_encoder == "target"
+        )
+        critic_loss = self._window_critic_loss(windows, latent, next_latent, next_target_latent, ent_coef)
+        step(critic_loss, self.critic.optimizer)
+        stats.add(self._n_updates, critic_loss=critic_loss, ent_coef=ent_coef)
+
+        # 2. The DSR latents: window positions 0 .. n_latents-1, freshly shifted, through the updated encoder;
+        #    the target encoder reads the KL terms' positions with the same shifts (the same images).
+        n = cfg.n_latents
+        shifts = random_shifts(n * batch, pad, self.device).view(n, batch, 2)  # (position, window, 2)
+        positions = [th.arange(n, device=self.device).repeat_interleave(batch)]  # position-major
+        dsr_shifts = [shifts.flatten(0, 1)]
+        for position in cfg.target_positions:
+            positions.append(th.full_like(rows, position))
+            dsr_shifts.append(shifts[position])
+        sources = (rows.repeat(len(positions) - 1 + n), th.cat(positions))
+        images = shifted_copies(windows.observations, sources, pad, th.cat(dsr_shifts))
+        z_window = self.policy.encoder(images[: n * batch]).view(n, batch, -1).transpose(0, 1)  # (B, n, L)
+        q_inputs = self._kl_targets(images[n * batch :], batch)
+
+        # 3. delta (before or after the actor's update, adaptive_timing), the actor, the DSR step, the target.
+        z_start = z_window[:, 0].detach()
+        if cfg.adaptive_timing == "before_actor_update":
+            delta, rho = self._adaptive_factor(z_start, windows.actions[:, 0])
+        if self._is_due(self.actor_update_interval):
+            self._actor_step(latent[:batch].detach(), ent_coef, stats)
+        if cfg.adaptive_timing == "after_actor_update":
+            delta, rho = self._adaptive_factor(z_start, windows.actions[:, 0])
+        step(self._dsr_loss(windows, z_window, q_inputs, delta, rho, stats), self.dsr_optimizer)
+        self._update_target_if_due()
+
+    def _joint_update(self, windows: TransitionWindows, stats: TrainStats) -> None:
+        """Critic loss and DSR loss through shared encoder passes and one backward: one step of the critic
+        optimizer (encoder and Q heads) and of ``dsr_optimizer`` (heads only); then the actor and the target."""
+        cfg, batch, pad = self.dsr_config, windows.offsets.shape[0], self.augmentation_pad
+        rows, offsets = th.arange(batch, device=self.device), windows.offsets
+        n_q, n_target = self.n_q_augs, self.n_target_augs
+        n_obs = windows.observations.shape[1]  # W + 1 window positions
+        ent_coef = self._current_ent_coef()
+
+        # 1. The images, one shifted copy each, in blocks of B rows (one row per window):
+        #      blocks 0 .. W:            window positions 0 .. W                 (online, with gradient)
+        #      the next M - 1 blocks:    more copies of o_t = position `offset`  (online, with gradient)
+        #      the last K - 1 blocks:    more copies of o_{t+1} = `offset + 1`   (online, without gradient)
+        #    The critic's first copy of o_t and of o_{t+1} are the window's own positions offset and offset + 1.
+        #    The target encoder reads the K copies of o_{t+1} and the KL terms' positions: the same images.
+        positions = th.arange(n_obs, device=self.device)
+        sources = (
+            th.cat([rows.repeat(n_obs), rows.repeat(n_q - 1), rows.repeat(n_target - 1)]),
+            th.cat([positions.repeat_interleave(batch), offsets.repeat(n_q - 1), (offsets + 1).repeat(n_target - 1)]),
+        )
+        images = shifted_copies(windows.observations, sources, pad)  # (N, C, H, W), channels_last
+        n_grad, n_rest = (n_obs + n_q - 1) * batch, (n_target - 1) * batch  # rows with gradient; the last ones
+        target_rows = [(offsets + 1) * batch + rows, n_grad + th.arange(n_rest, device=self.device)]
+        target_rows += [position * batch + rows for position in cfg.target_positions]
+        pixels_last = images.permute(0, 2, 3, 1)  # the contiguous (N, H, W, C) storage: rows are whole images
+        target_images = pixels_last.index_select(0, th.cat(target_rows)).permute(0, 3, 1, 2)
+
+        # 2. The latents: the window's (with gradient), the critic's M copies of z_t, its K of z_{t+1}.
+        online = self.policy.encoder(images[:n_grad])  # ((W + M) B, L)
+        z_window = online[: n_obs * batch].view(n_obs, batch, -1).transpose(0, 1)  # (B, W+1, L)
+        latent = th.cat([z_window[rows, offsets], online[n_obs * batch :]])  # (M B, L)
+        with th.no_grad():
+            next_rest = self.policy.encoder(images[n_grad : n_grad + n_rest])  # ((K-1) B, L)
+            next_latent = th.cat([z_window[rows, offsets + 1].detach(), next_rest])  # (K B, L)
+            target_latents = self.critic_target.encoder(target_images)
+        next_target_latent = next_latent
+        if cfg.critic_target_encoder == "target":
+            next_target_latent = target_latents[: n_target * batch]  # (K B, L)
+        q_inputs = self._kl_targets(target_latents[n_target * batch :], batch, encoded=True)
+
+        # 3. Both losses, one backward (eq. 1 + eq. 8 into the encoder), then the actor and the target.
+        critic_loss = self._window_critic_loss(windows, latent, next_latent, next_target_latent, ent_coef)
+        delta, rho = self._adaptive_factor(z_window[:, 0].detach(), windows.actions[:, 0])
+        dsr_loss = self._dsr_loss(windows, z_window, q_inputs, delta, rho, stats)
+        step(critic_loss + dsr_loss, self.critic.optimizer, self.dsr_optimizer)
+        stats.add(self._n_updates, critic_loss=critic_loss, ent_coef=ent_coef)
+        if self._is_due(self.actor_update_interval):
+            self._actor_step(latent[:batch].detach(), ent_coef, stats)
+        self._update_target_if_due()
+
+    def _window_critic_loss(
+        self,
+        windows: TransitionWindows,
+        latent: th.Tensor,
+        next_latent: th.Tensor,
+        next_target_latent: th.Tensor,
+        ent_coef: th.Tensor,
+    ) -> th.Tensor:
+        """DrQ's critic loss on the windows' transitions: the actions (B, A), rewards and dones (B, 1) are the
+        windows' entries at their offsets."""
+        rows, offsets = th.arange(windows.offsets.shape[0], device=self.device), windows.offsets
+        actions = windows.actions[rows, offsets]
+        rewards, dones = windows.rewards[rows, offsets, None], windows.dones[rows, offsets, None]
+        target_q = self._target_q(next_latent, next_target_latent, rewards, dones, ent_coef)
+        return self._critic_loss(latent, actions, target_q)
+
+    def _kl_targets(self, images: th.Tensor, batch: int, encoded: bool = False) -> dict[int, th.Tensor]:
+        """{window position: (B, L) target-encoder latent} of the KL terms' positions (``q_inputs`` of
+        :func:`~sb3_dsr.drq_dsr.losses.compute_loss`), from their images (or ``encoded`` latents), in
+        ``target_positions`` order; empty with ``forward_target="online"``."""
+        positions = self.dsr_config.target_positions
+        if not positions:
+            return {}
+        if not encoded:
+            with th.no_grad():
+                images = self.critic_target.encoder(images)
+        return dict(zip(positions, images.split(batch), strict=True))
 
     def _adaptive_factor(self, z_start: th.Tensor, buffer_actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        """delta (eq. 16) and rho (eq. 17) from the actor's mean action at the window starts z_t (B, L)."""
+        """delta (eq. 16) and rho (eq. 17), (B,) each, from the actor's mean action at the window starts z_t."""
         cfg = self.dsr_config
         with th.no_grad():
             pi_new = self.actor.mean_action(z_start)  # (B, A)
@@ -243,23 +372,15 @@ class DrQDSR(DrQ):
                 pi_old = buffer_actions
             elif self._actor_updates == 0:
                 # No update yet, so no measured policy change: the forward term starts switched off.
-                zeros = z_start.new_zeros(z_start.shape[0] if cfg.adaptive_per_sample else ())
+                zeros = z_start.new_zeros(z_start.shape[0])
                 return zeros, zeros
             else:
                 pi_old = self.old_actor.mean_action(z_start)
-            return adaptive_factor(
-                pi_new,
-                pi_old,
-                cfg.adaptive_c,
-                cfg.adaptive_eps,
-                cfg.adaptive_clip,
-                cfg.adaptive_per_sample,
-                cfg.adaptive_rho,
-            )
+            return adaptive_factor(pi_new, pi_old, cfg.adaptive_c, cfg.adaptive_eps, cfg.adaptive_clip)
 
-    def _actor_step_if_due(self, latent: th.Tensor, ent_coef: th.Tensor, stats: TrainStats) -> None:
-        if not self._is_actor_step():
-            return
+    def _actor_step(self, latent: th.Tensor, ent_coef: th.Tensor, stats: TrainStats) -> None:
+        """DrQ's actor and temperature step, keeping eq. 17's pi_old: the actor before it (``"previous_actor"``)
+        or its EMA (``"ema_actor"``)."""
         mode = self.dsr_config.adaptive_pi_old
         if mode == "previous_actor":
             self.old_actor.load_state_dict(self.actor.state_dict())
@@ -277,6 +398,7 @@ class DrQDSR(DrQ):
         rho: th.Tensor,
         stats: TrainStats,
     ) -> th.Tensor:
+        """The DSR loss of eq. 8 on the windows that fit in their episode; its terms logged as ``dsr_*``."""
         mask = None if bool(windows.valid.all()) else windows.valid
         loss, terms = compute_loss(
             self.dsr_heads,
@@ -296,130 +418,6 @@ class DrQDSR(DrQ):
             dsr_valid_windows=windows.valid.float().mean(),
         )
         return loss
-
-    def _critic_batch(self, windows: TransitionWindows) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
-        """The critic's actions (B, A), rewards (B, 1) and dones (B, 1): the windows' entries at their offsets."""
-        rows, offsets = th.arange(windows.offsets.shape[0], device=self.device), windows.offsets
-        return (
-            windows.actions[rows, offsets],
-            windows.rewards[rows, offsets, None],
-            windows.dones[rows, offsets, None],
-        )
-
-    def _joint_step(self, windows: TransitionWindows, stats: TrainStats) -> None:
-        """Critic and DSR losses through one batched encoder pass and one backward ("joint")."""
-        cfg, n_q, n_target = self.dsr_config, self.n_q_augs, self.n_target_augs
-        obs_seq = windows.observations  # (B, W+1, C, H, W) uint8
-        batch, n_obs = obs_seq.shape[:2]
-        device = obs_seq.device
-        rows, offsets = th.arange(batch, device=device), windows.offsets
-        ent_coef = self._current_ent_coef()
-
-        # Shifted images, one indexing pass: window positions 0..W (one shift each, position-major), then M-1 more
-        # copies of the critic's o_t and K-1 of its o_{t+1}. The target encoder reads some of the same images (the
-        # K copies of o_{t+1}, the first being window position offset+1, and the window positions its KL terms
-        # compare against): they are copied as whole images, not shifted again.
-        pad = self.augmentation_pad
-        positions = th.arange(n_obs, device=device)
-        next_pos = offsets + 1
-        sources_b = th.cat([rows.repeat(n_obs), rows.repeat(n_q - 1), rows.repeat(n_target - 1)])
-        sources_k = th.cat([positions.repeat_interleave(batch), offsets.repeat(n_q - 1), next_pos.repeat(n_target - 1)])
-        images = shifted_copies(obs_seq, (sources_b, sources_k), pad)  # (N, C, H, W), channels_last
-        n_grad, n_online = (n_obs + n_q - 1) * batch, (n_target - 1) * batch
-        target_rows = [next_pos * batch + rows, n_grad + th.arange(n_online, device=device)]
-        target_rows += [position * batch + rows for position in cfg.target_positions]
-        pixels_last = images.permute(0, 2, 3, 1)  # the contiguous (N, H, W, C) storage: rows are whole images
-        target_images = pixels_last.index_select(0, th.cat(target_rows)).permute(0, 3, 1, 2)
-
-        # With gradient: every window observation and the extra copies of o_t.
-        online = self.policy.encoder(images[:n_grad])  # ((W+1+M-1) B, L)
-        z_window = online[: n_obs * batch].view(n_obs, batch, -1).transpose(0, 1)  # (B, W+1, L)
-        latent = th.cat([z_window[rows, offsets], online[n_obs * batch :]])  # (M B, L), the critic's z_t copies
-        with th.no_grad():
-            next_rest = self.policy.encoder(images[n_grad : n_grad + n_online])  # ((K-1) B, L)
-            next_latent = th.cat([z_window[rows, next_pos].detach(), next_rest])  # (K B, L)
-            target_latents = self.critic_target.encoder(target_images)
-            next_target_latent = target_latents[: n_target * batch]  # (K B, L)
-            if cfg.critic_target_encoder == "online":
-                next_target_latent = next_latent
-            q_inputs: dict[int, th.Tensor] = {}
-            if cfg.target_positions:
-                q_inputs = dict(zip(cfg.target_positions, target_latents[n_target * batch :].split(batch), strict=True))
-
-        actions, rewards, dones = self._critic_batch(windows)
-        target_q = self._target_q(next_latent, next_target_latent, rewards, dones, ent_coef)
-        critic_loss = self._critic_loss(latent, actions, target_q)
-        delta, rho = self._adaptive_factor(z_window[:, 0].detach(), windows.actions[:, 0])
-        dsr_loss = self._dsr_loss(windows, z_window, q_inputs, delta, rho, stats)
-
-        # One backward: the encoder gets the critic's and the DSR loss's gradients (eq. 1 + eq. 8).
-        self.critic.optimizer.zero_grad(set_to_none=True)
-        self.dsr_optimizer.zero_grad(set_to_none=True)
-        (critic_loss + dsr_loss).backward()
-        self.critic.optimizer.step()
-        self.dsr_optimizer.step()
-        stats.add(self._n_updates, critic_loss=critic_loss, ent_coef=ent_coef)
-        self._actor_step_if_due(latent[:batch].detach(), ent_coef, stats)
-        self._update_target_if_due()
-
-    def _separate_step(self, windows: TransitionWindows, stats: TrainStats) -> None:
-        """The critic's update, the actor's, then the DSR loss on fresh encodings with its own optimizer
-        ("separate", Algorithm 1 lines 246-247)."""
-        cfg, n_q, n_target = self.dsr_config, self.n_q_augs, self.n_target_augs
-        obs_seq = windows.observations  # (B, W+1, C, H, W) uint8
-        batch = obs_seq.shape[0]
-        device = obs_seq.device
-        rows, offsets = th.arange(batch, device=device), windows.offsets
-        ent_coef = self._current_ent_coef()
-        pad = self.augmentation_pad
-
-        # Critic: M shifted copies of o_t (with gradient), K of o_{t+1}.
-        critic_images = shifted_copies(
-            obs_seq, (rows.repeat(n_q + n_target), th.cat([offsets.repeat(n_q), (offsets + 1).repeat(n_target)])), pad
-        )
-        latent = self.policy.encoder(critic_images[: n_q * batch])  # (M B, L)
-        with th.no_grad():
-            next_latent = self.policy.encoder(critic_images[n_q * batch :])  # (K B, L)
-            if cfg.critic_target_encoder == "online":
-                next_target_latent = next_latent
-            else:
-                next_target_latent = self.critic_target.encoder(critic_images[n_q * batch :])
-        actions, rewards, dones = self._critic_batch(windows)
-        target_q = self._target_q(next_latent, next_target_latent, rewards, dones, ent_coef)
-        critic_loss = self._critic_loss(latent, actions, target_q)
-        self._critic_step(critic_loss)
-        stats.add(self._n_updates, critic_loss=critic_loss, ent_coef=ent_coef)
-
-        # DSR: freshly shifted window positions 0..n-1 through the updated encoder (and the target encoder's
-        # images of the positions its KL terms compare against, with the same shifts).
-        n = cfg.n_latents
-        shifts = random_shifts(n * batch, pad, device).view(n, batch, 2)
-        sources_k = [th.arange(n, device=device).repeat_interleave(batch)]
-        dsr_shifts = [shifts.flatten(0, 1)]
-        for position in cfg.target_positions:
-            sources_k.append(th.full_like(rows, position))
-            dsr_shifts.append(shifts[position])
-        images = shifted_copies(
-            obs_seq, (rows.repeat(len(sources_k) - 1 + n), th.cat(sources_k)), pad, th.cat(dsr_shifts)
-        )
-        z_window = self.policy.encoder(images[: n * batch]).view(n, batch, -1).transpose(0, 1)  # (B, n, L)
-        q_inputs: dict[int, th.Tensor] = {}
-        if cfg.target_positions:
-            with th.no_grad():
-                target_latents = self.critic_target.encoder(images[n * batch :])
-            q_inputs = dict(zip(cfg.target_positions, target_latents.split(batch), strict=True))
-
-        z_start = z_window[:, 0].detach()
-        if cfg.adaptive_timing == "before_actor_update":
-            delta, rho = self._adaptive_factor(z_start, windows.actions[:, 0])
-        self._actor_step_if_due(latent[:batch].detach(), ent_coef, stats)
-        if cfg.adaptive_timing == "after_actor_update":
-            delta, rho = self._adaptive_factor(z_start, windows.actions[:, 0])
-        dsr_loss = self._dsr_loss(windows, z_window, q_inputs, delta, rho, stats)
-        self.dsr_optimizer.zero_grad(set_to_none=True)
-        dsr_loss.backward()
-        self.dsr_optimizer.step()
-        self._update_target_if_due()
 
     # --- persistence ---
 

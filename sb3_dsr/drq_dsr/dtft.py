@@ -12,12 +12,7 @@ import math
 import torch
 from torch import Tensor
 
-__all__ = ["dtft", "dtft_frequencies", "sequence_dtft"]
-
-
-def dtft_frequencies(n_freqs: int = 20) -> Tensor:
-    """The frequencies ``w_j = linspace(-pi, pi, n_freqs)`` (both ends included) in float64, shape (k,)."""
-    return torch.linspace(-math.pi, math.pi, n_freqs, dtype=torch.float64)
+__all__ = ["dtft", "sequence_dtft"]
 
 
 @functools.lru_cache(maxsize=64)
@@ -28,8 +23,6 @@ def _dtft_basis(seq_len: int, n_freqs: int, device: torch.device, dtype: torch.d
     float64 cos/sin, and values within 1e-12 of 0 are set to +0.0. At ``w = +-pi`` the sine is then exactly
     zero, so ``Im F(+-pi)`` is exactly 0, as it is mathematically for a real sequence.
     """
-    if n_freqs < 2:
-        raise ValueError(f"n_freqs must be >= 2 (linspace(-pi, pi, n_freqs) with both ends), got {n_freqs}")
     n = torch.arange(seq_len, dtype=torch.int64)[:, None]  # (T, 1)
     j = torch.arange(n_freqs, dtype=torch.int64)[None, :]  # (1, k)
     numerator = torch.remainder(n * (2 * j - (n_freqs - 1)), 2 * (n_freqs - 1))  # (T, k) integers
@@ -42,8 +35,6 @@ def _dtft_basis(seq_len: int, n_freqs: int, device: torch.device, dtype: torch.d
 
 def _dtft_last_dim(x: Tensor, n_freqs: int) -> tuple[Tensor, Tensor]:
     """DTFT over the last dimension: x (..., T) -> amplitude, phase (..., k)."""
-    if x.is_complex():
-        raise TypeError("The DTFT targets are defined for real sequences; got a complex tensor")
     if x.dtype not in (torch.float32, torch.float64):
         x = x.to(torch.float32)  # ints, bools, half precision: computed (and returned) in float32
     cos, neg_sin = _dtft_basis(x.shape[-1], n_freqs, x.device, x.dtype)  # (T, k) each
@@ -76,8 +67,6 @@ def dtft(x: Tensor, n_freqs: int = 20) -> tuple[Tensor, Tensor]:
     :param n_freqs: k, the number of frequencies (>= 2).
     :return: ``(amplitude, phase)``, each (B, k), on ``x``'s device.
     """
-    if x.ndim != 2:
-        raise ValueError(f"dtft expects x of shape (batch, T), got {tuple(x.shape)}; use sequence_dtft for (B, T, D)")
     return _dtft_last_dim(x, n_freqs)
 
 
@@ -88,6 +77,4 @@ def sequence_dtft(seq: Tensor, n_freqs: int = 20) -> tuple[Tensor, Tensor]:
     :param n_freqs: k.
     :return: ``(amplitude, phase)``, each (B, D, k): ``amplitude[b, d]`` is ``dtft(seq[b, :, d])``.
     """
-    if seq.ndim != 3:
-        raise ValueError(f"sequence_dtft expects seq of shape (batch, T, dims), got {tuple(seq.shape)}")
     return _dtft_last_dim(seq.transpose(1, 2), n_freqs)  # (B, D, T) -> (B, D, k)

@@ -11,7 +11,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from sb3_dsr.drq_dsr.config import CHOICES, DSRConfig
+from sb3_dsr.drq_dsr.config import DSRConfig
 
 __all__ = [
     "SIGMA_MAX",
@@ -59,8 +59,6 @@ class FourierHead(nn.Module):
 
     def forward(self, x: Tensor) -> tuple[Tensor, Tensor]:
         """x (B, in_dim) -> ``(amplitude, phase)``, each (B, out_dims, k)."""
-        if x.ndim != 2 or x.shape[1] != self.in_dim:
-            raise ValueError(f"FourierHead expects input (batch, {self.in_dim}), got {tuple(x.shape)}")
         out = self.net(x).view(x.shape[0], self.out_dims, 2, self.n_freqs)  # (B, D, 2, k)
         return out[:, :, 0], out[:, :, 1]
 
@@ -82,20 +80,12 @@ class InverseFourierModel(nn.Module):
         hidden_dim: int = 512,
     ) -> None:
         super().__init__()
-        if inverse_input not in CHOICES["inverse_input"]:
-            raise ValueError(f"inverse_input must be one of {list(CHOICES['inverse_input'])}, got {inverse_input!r}")
         self.latent_dim, self.seq_len, self.inverse_input = latent_dim, seq_len, inverse_input
         n_inputs = 2 * seq_len if inverse_input == "pairs" else seq_len + 1
         self.head = FourierHead(n_inputs * latent_dim, action_dim, n_freqs, hidden_dim)
 
     def forward(self, z_window: Tensor) -> tuple[Tensor, Tensor]:
         """z_window (B, T+1, L) = z_t .. z_{t+T} -> ``(amplitude, phase)``, each (B, A, k)."""
-        expected = (self.seq_len + 1, self.latent_dim)
-        if z_window.ndim != 3 or tuple(z_window.shape[1:]) != expected:
-            raise ValueError(
-                f"InverseFourierModel expects z_window (batch, T+1={expected[0]}, L={expected[1]}), "
-                f"got {tuple(z_window.shape)}"
-            )
         batch, T = z_window.shape[0], self.seq_len
         if self.inverse_input == "pairs":
             x = torch.cat([z_window[:, :T].reshape(batch, -1), z_window[:, 1:].reshape(batch, -1)], dim=1)  # (B, 2TL)
@@ -119,15 +109,6 @@ class RewardFourierModel(nn.Module):
 
     def forward(self, z: Tensor, a: Tensor) -> tuple[Tensor, Tensor]:
         """z (B, Tr, L), a (B, Tr, A) -> ``(amplitude, phase)``, each (B, 1, k)."""
-        if z.ndim != 3 or tuple(z.shape[1:]) != (self.seq_len, self.latent_dim):
-            raise ValueError(
-                f"RewardFourierModel expects z (batch, Tr={self.seq_len}, L={self.latent_dim}), got {tuple(z.shape)}"
-            )
-        if a.ndim != 3 or tuple(a.shape) != (z.shape[0], self.seq_len, self.action_dim):
-            raise ValueError(
-                f"RewardFourierModel expects a (batch={z.shape[0]}, Tr={self.seq_len}, A={self.action_dim}), "
-                f"got {tuple(a.shape)}"
-            )
         batch = z.shape[0]
         x = torch.cat([z.reshape(batch, -1), a.reshape(batch, -1).to(z.dtype)], dim=1)  # (B, Tr (L + A))
         return self.head(x)
@@ -139,13 +120,9 @@ def bounded_std(raw: Tensor, parameterization: str = "softplus", min_std: float 
     ``"softplus"``: ``min_std + softplus(raw)`` (PlaNet's form); ``"sigmoid"``:
     ``min_std + (SIGMA_MAX - min_std) * sigmoid(raw)`` (the authors' code, min_std = 1e-4).
     """
-    if parameterization == "softplus":
-        return min_std + F.softplus(raw)
     if parameterization == "sigmoid":
         return min_std + (SIGMA_MAX - min_std) * torch.sigmoid(raw)
-    raise ValueError(
-        f"std parameterization must be one of {list(CHOICES['std_parameterization'])}, got {parameterization!r}"
-    )
+    return min_std + F.softplus(raw)
 
 
 class _GaussianModel(nn.Module):
@@ -155,11 +132,6 @@ class _GaussianModel(nn.Module):
         self, in_dim: int, latent_dim: int, hidden_dim: int, std_parameterization: str, min_std: float
     ) -> None:
         super().__init__()
-        if std_parameterization not in CHOICES["std_parameterization"]:
-            raise ValueError(
-                f"std_parameterization must be one of {list(CHOICES['std_parameterization'])}, "
-                f"got {std_parameterization!r}"
-            )
         self.latent_dim = latent_dim
         self.std_parameterization, self.min_std = std_parameterization, float(min_std)
         self.trunk = nn.Sequential(nn.Linear(in_dim, hidden_dim), nn.LayerNorm(hidden_dim), nn.ReLU())
@@ -189,11 +161,6 @@ class GaussianTransition(_GaussianModel):
 
     def forward(self, z: Tensor, a: Tensor) -> tuple[Tensor, Tensor]:
         """z (..., L), a (..., A) -> ``(mean, std)``, each (..., L)."""
-        if z.shape[-1] != self.latent_dim or a.shape[-1] != self.action_dim or z.shape[:-1] != a.shape[:-1]:
-            raise ValueError(
-                f"GaussianTransition expects z (..., {self.latent_dim}) and a (..., {self.action_dim}) with the "
-                f"same leading shape, got {tuple(z.shape)} and {tuple(a.shape)}"
-            )
         return self._gaussian(torch.cat([z, a.to(z.dtype)], dim=-1))
 
 
@@ -207,8 +174,6 @@ class GaussianStateModel(_GaussianModel):
 
     def forward(self, z: Tensor) -> tuple[Tensor, Tensor]:
         """z (..., L) -> ``(mean, std)``, each (..., L)."""
-        if z.shape[-1] != self.latent_dim:
-            raise ValueError(f"GaussianStateModel expects z (..., {self.latent_dim}), got {tuple(z.shape)}")
         return self._gaussian(z)
 
 
@@ -224,21 +189,6 @@ class DSRHeads(nn.Module):
     :param latent_dim: L.
     :param action_dim: A.
     """
-
-    #: Fields of DSRConfig that shape the models (a config that differs in them cannot use these heads).
-    STRUCTURE_FIELDS = (
-        "seq_len",
-        "n_freqs",
-        "use_reward",
-        "use_inverse",
-        "use_forward",
-        "inverse_input",
-        "reward_seq_len",
-        "hidden_dim",
-        "dynamics_hidden_dim",
-        "std_parameterization",
-        "min_std",
-    )
 
     def __init__(self, config: DSRConfig, latent_dim: int, action_dim: int) -> None:
         super().__init__()
@@ -262,11 +212,3 @@ class DSRHeads(nn.Module):
             std = dict(std_parameterization=config.std_parameterization, min_std=config.min_std)
             self.transition = GaussianTransition(latent_dim, action_dim, config.dynamics_hidden_dim, **std)
             self.state_model = GaussianStateModel(latent_dim, config.dynamics_hidden_dim, **std)
-
-    def structure_mismatch(self, config: DSRConfig) -> dict[str, tuple[object, object]]:
-        """The structural fields in which ``config`` differs from the config these heads were built from."""
-        return {
-            name: (getattr(config, name), getattr(self.config, name))
-            for name in self.STRUCTURE_FIELDS
-            if getattr(config, name) != getattr(self.config, name)
-        }

@@ -9,7 +9,7 @@ Every term is computed per window, shape (B,), so that windows can be weighted (
 factor) or masked (a window that does not fit inside its episode) before the batch mean. ``DrQDSR.train()``
 calls, once per minibatch::
 
-    delta, rho = adaptive_factor(pi_new, pi_old, c, eps, clip, per_sample, rho_mode)      # eq. 16-17
+    delta, rho = adaptive_factor(pi_new, pi_old, c, eps, clip)                             # eq. 16-17
     loss, terms = compute_loss(heads, config, z_window, actions, rewards, delta, q_inputs, mask)  # eq. 8
 
 and adds ``loss`` to the encoder's objective.
@@ -23,7 +23,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from sb3_dsr.drq_dsr.config import CHOICES, DSRConfig
+from sb3_dsr.drq_dsr.config import DSRConfig
 from sb3_dsr.drq_dsr.dtft import dtft, sequence_dtft
 from sb3_dsr.drq_dsr.heads import DSRHeads, GaussianStateModel, GaussianTransition
 
@@ -55,18 +55,14 @@ def distance(pred: Tensor, target: Tensor, kind: str = "mse") -> Tensor:
     """The distance ``d`` of eq. 8 per sample: the mean over every dimension but the first.
 
     :param pred: (B, ...) predictions.
-    :param target: the targets, same shape (no silent broadcasting).
+    :param target: the targets, same shape.
     :param kind: ``"mse"`` (the paper) or ``"smooth_l1"`` (beta 1, the authors' code).
     :return: (B,).
     """
-    if pred.shape != target.shape:
-        raise ValueError(f"distance: pred {tuple(pred.shape)} and target {tuple(target.shape)} differ in shape")
-    if kind == "mse":
-        elementwise = F.mse_loss(pred, target, reduction="none")
-    elif kind == "smooth_l1":
+    if kind == "smooth_l1":
         elementwise = F.smooth_l1_loss(pred, target, reduction="none", beta=1.0)
     else:
-        raise ValueError(f"Unknown distance {kind!r}; choose one of {list(CHOICES['distance'])}")
+        elementwise = F.mse_loss(pred, target, reduction="none")
     return elementwise.reshape(pred.shape[0], -1).mean(dim=1)
 
 
@@ -92,15 +88,9 @@ def fourier_loss(
     :return: ``(loss, amp_err, phase_err)``, each (B,); the two parts are detached (for logging).
     """
     amp_err = distance(pred_amp, target_amp, kind)  # (B,)
-    if pred_phase.shape != target_phase.shape:
-        raise ValueError(
-            f"fourier_loss: phases {tuple(pred_phase.shape)} and {tuple(target_phase.shape)} differ in shape"
-        )
     difference = pred_phase - target_phase  # (B, D, k)
     if phase_distance == "wrapped":
         difference = wrap_angle(difference)
-    elif phase_distance != "raw":
-        raise ValueError(f"Unknown phase distance {phase_distance!r}; choose one of {list(CHOICES['phase_distance'])}")
     phase_err = distance(difference, torch.zeros_like(difference), kind)  # (B,)
     return amp_err + phase_err, amp_err.detach(), phase_err.detach()
 
@@ -109,11 +99,7 @@ def fourier_loss(
 # Gaussian forward model (eq. 14-15)
 # =====================================================================================================
 def _reduce_latent(values: Tensor, reduction: str) -> Tensor:
-    if reduction == "sum":
-        return values.sum(-1)
-    if reduction == "mean":
-        return values.mean(-1)
-    raise ValueError(f"unknown latent reduction {reduction!r}; choose one of {list(CHOICES['kl_reduction'])}")
+    return values.mean(-1) if reduction == "mean" else values.sum(-1)
 
 
 def gaussian_kl(mean_p: Tensor, std_p: Tensor, mean_q: Tensor, std_q: Tensor, reduction: str = "sum") -> Tensor:
@@ -125,9 +111,6 @@ def gaussian_kl(mean_p: Tensor, std_p: Tensor, mean_q: Tensor, std_q: Tensor, re
     :param reduction: ``"sum"`` (the KL of the L-dimensional Gaussians) or ``"mean"`` (divided by L).
     :return: (...,), e.g. (B,) for (B, L) inputs.
     """
-    shapes = {tuple(t.shape) for t in (mean_p, std_p, mean_q, std_q)}
-    if len(shapes) != 1:
-        raise ValueError(f"gaussian_kl: means and stds must share one shape, got {sorted(shapes)}")
     var_ratio = (std_p / std_q) ** 2  # (..., L)
     mahalanobis = ((mean_p - mean_q) / std_q) ** 2  # (..., L)
     kl = 0.5 * (var_ratio + mahalanobis - 1.0) - torch.log(std_p / std_q)  # (..., L)
@@ -157,8 +140,8 @@ def forward_kl(
 ) -> dict[int, Tensor]:
     """The KL terms of the forward model (eq. 6-8, 14-15), one per compared window position.
 
-    - position 1 (``objective`` "one" or "one_and_seq"): ``KL(p(z_{t+1} | z_t, a_t) || q(z_{t+1}))``;
-    - position T (``objective`` "seq" or "one_and_seq"), latent overshooting:
+    - position 1 (``objective="one_and_seq"``): ``KL(p(z_{t+1} | z_t, a_t) || q(z_{t+1}))``;
+    - position T (always, T >= 2), latent overshooting:
       ``KL(p(z_{t+T} | z_t, a_{t:t+T-1}) || q(z_{t+T}))``. ``mode="open_loop"`` (the paper) rolls the
       transition model T steps from z_t, sampling every intermediate latent (rsample, so gradients flow through
       the samples); ``mode="reference"`` (the authors' code) rolls T-1 steps from the encoded z_{t+1}.
@@ -170,49 +153,30 @@ def forward_kl(
     :param state_model: q(z).
     :param z_window: (B, T+1, L) online latents z_t .. z_{t+T}.
     :param actions: (B, T, A), a_t .. a_{t+T-1}.
-    :param objective: ``"seq"`` | ``"one"`` | ``"one_and_seq"``.
+    :param objective: ``"seq"`` | ``"one_and_seq"``.
     :param mode: ``"open_loop"`` | ``"reference"``.
     :param kl_reduction: over the latent dims, ``"sum"`` | ``"mean"``.
     :param q_inputs: {position: (B, L)} target latents, or None.
     :return: {position: (B,) KL}.
     """
-    if mode not in CHOICES["overshooting"]:
-        raise ValueError(f"overshooting mode must be one of {list(CHOICES['overshooting'])}, got {mode!r}")
-    if objective not in CHOICES["forward_objective"]:
-        raise ValueError(f"objective must be one of {list(CHOICES['forward_objective'])}, got {objective!r}")
-    if actions.ndim != 3 or z_window.ndim != 3 or z_window.shape[:2] != (actions.shape[0], actions.shape[1] + 1):
-        raise ValueError(
-            f"forward_kl expects z_window (B, T+1, L) and actions (B, T, A), "
-            f"got {tuple(z_window.shape)} and {tuple(actions.shape)}"
-        )
-    batch, T = actions.shape[:2]
-    if objective != "one" and T < 2:
-        raise ValueError(f"forward_kl: objective={objective!r} needs T >= 2 actions; use objective='one' for T=1")
-    q_inputs = dict(q_inputs or {})
-    for position, latent in q_inputs.items():
-        if tuple(latent.shape) != (batch, z_window.shape[2]):
-            raise ValueError(
-                f"forward_kl: q_inputs[{position}] must be (B={batch}, L={z_window.shape[2]}), got {tuple(latent.shape)}"
-            )
-        q_inputs[position] = latent.detach()
+    T = actions.shape[1]
+    q_inputs = {position: latent.detach() for position, latent in (q_inputs or {}).items()}
 
     def q_of(position: int) -> tuple[Tensor, Tensor]:
         return state_model(q_inputs.get(position, z_window[:, position]))
 
     kls: dict[int, Tensor] = {}
-    needs_first_step = objective != "seq" or mode == "open_loop"
-    if needs_first_step:
+    if objective == "one_and_seq" or mode == "open_loop":
         mean_1, std_1 = transition(z_window[:, 0], actions[:, 0])  # p(z_{t+1} | z_t, a_t), (B, L) each
-    if objective != "seq":
+    if objective == "one_and_seq":
         kls[1] = gaussian_kl(mean_1, std_1, *q_of(1), kl_reduction)  # (B,)
-    if objective != "one":
-        # open_loop: continue from a sample of p(z_{t+1} | z_t, a_t); reference: restart from the encoded z_{t+1}.
-        z = _rsample(mean_1, std_1) if mode == "open_loop" else z_window[:, 1]  # (B, L)
-        for step in range(1, T):
-            mean, std = transition(z, actions[:, step])  # p(z_{t+step+1} | z_{t+step}, a_{t+step})
-            if step < T - 1:
-                z = _rsample(mean, std)  # sampled z_{t+step+1}
-        kls[T] = gaussian_kl(mean, std, *q_of(T), kl_reduction)  # (B,)
+    # open_loop: continue from a sample of p(z_{t+1} | z_t, a_t); reference: restart from the encoded z_{t+1}.
+    z = _rsample(mean_1, std_1) if mode == "open_loop" else z_window[:, 1]  # (B, L)
+    for step in range(1, T):
+        mean, std = transition(z, actions[:, step])  # p(z_{t+step+1} | z_{t+step}, a_{t+step})
+        if step < T - 1:
+            z = _rsample(mean, std)  # sampled z_{t+step+1}
+    kls[T] = gaussian_kl(mean, std, *q_of(T), kl_reduction)  # (B,)
     return kls
 
 
@@ -239,36 +203,23 @@ def reconstruction_loss(
     """
     if gradient == "state_model":
         z = z.detach()
-    elif gradient != "state_model_and_encoder":
-        raise ValueError(
-            f"reconstruction gradient must be one of {list(CHOICES['reconstruction_gradient'])}, got {gradient!r}"
-        )
     mean, std = state_model(z)  # (..., L)
-    if form == "nll":
-        per_latent = gaussian_nll(z, mean, std, reduction)  # (B,) or (B, n)
-        return per_latent.reshape(z.shape[0], -1).mean(dim=1)
     if form == "sample_distance":
         return distance(_rsample(mean, std), z, kind)
-    raise ValueError(f"reconstruction form must be one of {list(CHOICES['reconstruction'])}, got {form!r}")
+    per_latent = gaussian_nll(z, mean, std, reduction)  # (B,) or (B, n)
+    return per_latent.reshape(z.shape[0], -1).mean(dim=1)
 
 
 # =====================================================================================================
 # Adaptive factor (eq. 16-17)
 # =====================================================================================================
 def adaptive_factor(
-    pi_new: Tensor,
-    pi_old: Tensor,
-    c: float = 0.6,
-    eps: float = 0.2,
-    clip: str = "paper",
-    per_sample: bool = True,
-    rho_mode: str = "mean_of_ratios",
+    pi_new: Tensor, pi_old: Tensor, c: float = 0.6, eps: float = 0.2, clip: str = "paper"
 ) -> tuple[Tensor, Tensor]:
-    """The factor delta of eq. 16-17 that weights the forward KL term, and rho; both detached, >= 0.
+    """The factor delta of eq. 16-17 that weights each window's forward KL term, and rho; both detached, >= 0.
 
-    ``change_bi = max(|pi_new_bi - pi_old_bi|, RHO_DENOMINATOR_EPS)``;
-    ``rho = mean_i c / change_bi`` (``"mean_of_ratios"``, eq. 17) or ``c / mean_i change_bi``
-    (``"ratio_of_means"``), the mean over action dimensions i (and over the batch unless ``per_sample``).
+    ``rho_b = mean_i c / max(|pi_new_bi - pi_old_bi|, RHO_DENOMINATOR_EPS)``, the mean over action dimensions i
+    (eq. 17), one value per window start z_t (eq. 16-17 are written per time step t).
 
     - ``clip="paper"``: ``delta = min(rho, clip(rho, 1-eps, 1+eps))`` (eq. 16), which equals ``min(rho, 1+eps)``;
     - ``clip="reference"``: the ratios are clamped to [0, 1.5] before the mean (the authors' code).
@@ -278,33 +229,14 @@ def adaptive_factor(
     :param c: the scaling hyperparameter (> 0).
     :param eps: epsilon of eq. 16.
     :param clip: ``"paper"`` | ``"reference"``.
-    :param per_sample: True: (B,) values, one per window start; False: scalars for the batch.
-    :param rho_mode: ``"mean_of_ratios"`` | ``"ratio_of_means"``.
-    :return: ``(delta, rho)``, each (B,) or ().
+    :return: ``(delta, rho)``, each (B,).
     """
-    if pi_new.shape != pi_old.shape or pi_new.ndim != 2:
-        raise ValueError(
-            f"adaptive_factor expects pi_new and pi_old of one shape (batch, action_dim), "
-            f"got {tuple(pi_new.shape)} and {tuple(pi_old.shape)}"
-        )
-    if not c > 0:
-        raise ValueError(f"adaptive_factor: c must be > 0, got {c}")
-    if clip not in CHOICES["adaptive_clip"]:
-        raise ValueError(f"adaptive_factor: clip must be one of {list(CHOICES['adaptive_clip'])}, got {clip!r}")
-    if rho_mode not in CHOICES["adaptive_rho"]:
-        raise ValueError(f"adaptive_factor: rho_mode must be one of {list(CHOICES['adaptive_rho'])}, got {rho_mode!r}")
     with torch.no_grad():
         change = (pi_new.detach() - pi_old.detach()).abs().clamp_min(RHO_DENOMINATOR_EPS)  # (B, A)
-        dims = -1 if per_sample else (0, 1)
-        if rho_mode == "mean_of_ratios":
-            ratios = c / change  # (B, A)
-            rho = ratios.mean(dim=dims)
-            if clip == "reference":
-                return ratios.clamp(0.0, 1.5).mean(dim=dims), rho
-        else:
-            rho = c / change.mean(dim=dims)
-            if clip == "reference":
-                return rho.clamp(0.0, 1.5), rho
+        ratios = c / change  # (B, A)
+        rho = ratios.mean(dim=-1)
+        if clip == "reference":
+            return ratios.clamp(0.0, 1.5).mean(dim=-1), rho
         return torch.minimum(rho, rho.clamp(1.0 - eps, 1.0 + eps)), rho  # eq. 16
 
 
@@ -324,39 +256,6 @@ def reward_target_weights(config: DSRConfig, gamma: float, device: torch.device,
     ``reward_discount_gamma``)."""
     base = config.reward_discount * (gamma if config.reward_discount_gamma else 1.0)
     return base ** torch.arange(config.seq_len, device=device, dtype=dtype)
-
-
-def _check_inputs(
-    heads: DSRHeads, config: DSRConfig, z_window: Tensor, actions: Tensor, rewards: Tensor, mask: Tensor | None
-) -> Tensor:
-    """Validate ``compute_loss``'s inputs (clear messages) and return rewards as (B, W)."""
-    mismatch = heads.structure_mismatch(config)
-    if mismatch:
-        raise ValueError(
-            f"compute_loss: config and heads.config differ in fields that shape the heads ({mismatch}, as "
-            "(config, heads.config)); build the heads from this config"
-        )
-    L, A, n = heads.latent_dim, heads.action_dim, config.n_latents
-    if z_window.ndim != 3 or z_window.shape[1] < n or z_window.shape[2] != L:
-        raise ValueError(
-            f"compute_loss: z_window must be (batch, >= n_latents={n}, L={L}) online latents z_t, z_{{t+1}}, ... "
-            f"(config.n_latents = max(T+1, Tr)), got {tuple(z_window.shape)}"
-        )
-    batch, width = z_window.shape[0], config.window_length
-    if actions.ndim != 3 or actions.shape[0] != batch or actions.shape[1] < width or actions.shape[2] != A:
-        raise ValueError(
-            f"compute_loss: actions must be (batch={batch}, >= window_length={width}, A={A}), got {tuple(actions.shape)}"
-        )
-    if rewards.ndim == 3 and rewards.shape[2] == 1:
-        rewards = rewards[:, :, 0]
-    if rewards.ndim != 2 or rewards.shape[0] != batch or rewards.shape[1] < width:
-        raise ValueError(
-            f"compute_loss: rewards must be (batch={batch}, >= window_length={width}) (or with a trailing 1), "
-            f"got {tuple(rewards.shape)}"
-        )
-    if mask is not None and tuple(mask.shape) != (batch,):
-        raise ValueError(f"compute_loss: mask must be (batch={batch},), got {tuple(mask.shape)}")
-    return rewards
 
 
 def compute_loss(
@@ -395,14 +294,9 @@ def compute_loss(
         (their sum), ``"reconstruction"`` (if its weight > 0), ``"delta"`` (mean over the windows). Each is the
         unweighted term, averaged over the windows in ``mask``.
     """
-    rewards = _check_inputs(heads, config, z_window, actions, rewards, mask)
+    if rewards.ndim == 3:
+        rewards = rewards[:, :, 0]  # (B, W)
     T, Tr, k = config.seq_len, config.effective_reward_seq_len, config.n_freqs
-    missing = [position for position in config.target_positions if position not in (q_inputs or {})]
-    if missing:
-        raise ValueError(
-            f"compute_loss: forward_target='target_encoder' needs q_inputs for window positions {missing} (the target "
-            "encoder's latents of those observations)"
-        )
     per_window: dict[str, Tensor] = {}
     total = z_window.new_zeros(z_window.shape[0])  # (B,)
 
@@ -439,17 +333,11 @@ def compute_loss(
             q_inputs=q_inputs,
         )
         kl = sum(kls.values())  # (B,)
-        if 1 in kls and config.forward_objective != "seq":
+        if 1 in kls:
             per_window["forward_kl_one"] = kls[1]
-        if config.forward_objective != "one":
-            per_window["forward_kl_seq"] = kls[T]
+        per_window["forward_kl_seq"] = kls[T]
         per_window["forward_kl"] = kl
         delta_t = torch.as_tensor(delta, dtype=z_window.dtype, device=z_window.device).detach()
-        if delta_t.ndim not in (0, 1) or (delta_t.ndim == 1 and delta_t.shape[0] != z_window.shape[0]):
-            raise ValueError(
-                f"compute_loss: delta must be a scalar or one value per window ({z_window.shape[0]}), "
-                f"got shape {tuple(delta_t.shape)}"
-            )
         forward = delta_t * kl
         per_window["delta"] = delta_t.expand_as(kl)
         if config.reconstruction_weight > 0:

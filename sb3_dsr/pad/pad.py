@@ -18,6 +18,7 @@ from torch.nn import functional as F
 
 from sb3_dsr.common.baseline import BaselineDrQ
 from sb3_dsr.common.checks import TrainStats
+from sb3_dsr.drq.drq import step
 from sb3_dsr.drq.policies import CnnPolicy, DrQPolicy, PixelEncoder
 from sb3_dsr.pad.adaptation import PolicyAdapter, check_adaptation_kwargs, running_rl_zoo3_evaluator
 from sb3_dsr.pad.heads import InverseDynamicsHead
@@ -296,7 +297,7 @@ class PAD(BaselineDrQ):
         through ``encoder`` and ``head`` (the model's own by default, an adapted copy's in deployment)."""
         return F.mse_loss(self.predict_actions(observations, next_observations, encoder, head), actions)
 
-    def _drq_step(
+    def _update(
         self,
         observations: th.Tensor,
         actions: th.Tensor,
@@ -305,16 +306,15 @@ class PAD(BaselineDrQ):
         dones: th.Tensor,
         stats: TrainStats,
     ) -> None:
+        """One PAD gradient step (PAD's ``update``): DrQ's SAC update, then the self-supervised update when due."""
         obs_aug = self.augment(observations, self.n_q_augs)  # (M*B, C, h, w)
         next_obs_aug = self.augment(next_observations, self.n_target_augs)
         self._sac_update(obs_aug, actions, next_obs_aug, rewards, dones, stats)
-        if self._n_updates % self.ss_update_interval == 0:
+        if self._is_due(self.ss_update_interval):
             batch = actions.shape[0]
             # The critic's augmented images, as PAD's update_inv reads the critic's crops.
             loss = self.self_supervised_loss(obs_aug[:batch], next_obs_aug[:batch], actions)
-            self.ss_optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            self.ss_optimizer.step()
+            step(loss, self.ss_optimizer)
             stats.add(self._n_updates, inverse_dynamics_loss=loss)
         self._copy_batch_norm_stats_if_due()
 

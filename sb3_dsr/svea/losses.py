@@ -7,6 +7,8 @@ from typing import NamedTuple
 
 import torch as th
 
+from sb3_dsr.drq.drq import q_regression_loss
+
 __all__ = ["SVEACriticLoss", "q_regression_loss", "svea_critic_loss"]
 
 
@@ -16,21 +18,6 @@ class SVEACriticLoss(NamedTuple):
     total: th.Tensor
     shifted: th.Tensor
     strong: th.Tensor
-
-
-def q_regression_loss(q_values: Sequence[th.Tensor], target_q: th.Tensor) -> th.Tensor:
-    """DrQ's critic regression: the batch-mean squared error to the target, summed over the Q heads and over
-    the augmented copies.
-
-    :param q_values: one (M*B, 1) tensor per Q head, M copies of the B observations, copy-major.
-    :param target_q: (B, 1) targets, shared by all copies.
-    :return: a scalar, ``sum_heads sum_copies mean_b (Q - target)^2``.
-    """
-    loss = target_q.new_zeros(())
-    for q in q_values:
-        squared_error = (q.view(-1, target_q.shape[0]) - target_q.view(1, -1)).square()  # (M, B)
-        loss = loss + squared_error.mean(dim=1).sum()
-    return loss
 
 
 def svea_critic_loss(

@@ -13,9 +13,10 @@ from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
 from sb3_dsr.common.baseline import BaselineDrQ
 from sb3_dsr.common.checks import TrainStats
+from sb3_dsr.drq.drq import step
 from sb3_dsr.drq.policies import CnnPolicy, DrQPolicy
 from sb3_dsr.svea.augmentations import StrongAugmentation, make_strong_augmentation
-from sb3_dsr.svea.losses import SVEACriticLoss, svea_critic_loss
+from sb3_dsr.svea.losses import svea_critic_loss
 
 __all__ = ["SVEA"]
 
@@ -190,7 +191,6 @@ class SVEA(BaselineDrQ):
         self.strong_augmentation = strong_augmentation
         self.strong_augmentation_kwargs = dict(strong_augmentation_kwargs or {})
         self._strong_augment = make_strong_augmentation(strong_augmentation, self.strong_augmentation_kwargs)
-        self._last_critic_loss: SVEACriticLoss | None = None
         if _init_setup_model:
             self._setup_model()
 
@@ -198,7 +198,6 @@ class SVEA(BaselineDrQ):
         super()._setup_model()
         # Built again here so that a loaded model has the augmentation its saved settings name.
         self._strong_augment = make_strong_augmentation(self.strong_augmentation, self.strong_augmentation_kwargs)
-        self._last_critic_loss = None
 
     def strong_augment(self, observations: th.Tensor) -> th.Tensor:
         """s_aug = tau(s): the strong augmentation of (N, C, h, w) uint8 images, without gradient."""
@@ -212,7 +211,7 @@ class SVEA(BaselineDrQ):
             )
         return augmented
 
-    def _drq_step(
+    def _update(
         self,
         observations: th.Tensor,
         actions: th.Tensor,
@@ -221,32 +220,30 @@ class SVEA(BaselineDrQ):
         dones: th.Tensor,
         stats: TrainStats,
     ) -> None:
+        """One SVEA gradient step (DMC-GB's ``SVEA.update``): the critic on the shifted and the strongly augmented
+        observations against one target from the shifted next observations, then actor and target when due."""
+        batch, half = actions.shape[0], self.n_q_augs * actions.shape[0]
         obs_shifted = self.augment(observations, self.n_q_augs)  # (M*B, C, h, w): s; the first copy feeds the actor
         obs_strong = self.strong_augment(obs_shifted)  # (M*B, C, h, w): s_aug = tau(s)
         # The target reads the shifted next observations only; the strong augmentation never reaches it.
         next_obs_shifted = self.augment(next_observations, self.n_target_augs)  # (K*B, C, h, w)
-        self._sac_update(th.cat([obs_shifted, obs_strong]), actions, next_obs_shifted, rewards, dones, stats)
-        terms = self._last_critic_loss
-        assert terms is not None  # set by _critic_loss within _sac_update
-        stats.add(self._n_updates, critic_loss_shifted=terms.shifted, critic_loss_strong=terms.strong)
-
-    def _critic_loss(self, latent: th.Tensor, actions: th.Tensor, target_q: th.Tensor) -> th.Tensor:
-        """SVEA's critic loss (:func:`~sb3_dsr.svea.losses.svea_critic_loss`).
-
-        latent: (2*M*B, L) with gradient into the encoder, the M shifted copies then their M strongly augmented
-        copies; actions: (B, A); target_q: (B, 1), from the shifted next observations.
-        """
-        n_copies = latent.shape[0] // actions.shape[0]
-        q_values = self.critic.q_values(latent, actions.repeat(n_copies, 1))  # each (2*M*B, 1)
-        half = latent.shape[0] // 2
+        ent_coef = self._current_ent_coef()
+        latent = self.policy.encoder(th.cat([obs_shifted, obs_strong]))  # (2*M*B, L): both streams in one pass
+        next_latent, next_target_latent = self._encode_next(next_obs_shifted)
+        target_q = self._target_q(next_latent, next_target_latent, rewards, dones, ent_coef)
+        q_values = self.critic.q_values(latent, actions.repeat(2 * self.n_q_augs, 1))  # each (2*M*B, 1)
         loss = svea_critic_loss(
             [q[:half] for q in q_values], [q[half:] for q in q_values], target_q, self.svea_alpha, self.svea_beta
         )
-        self._last_critic_loss = SVEACriticLoss(*(term.detach() for term in loss))  # for the log only
-        return loss.total
+        step(loss.total, self.critic.optimizer)
+        stats.add(self._n_updates, critic_loss=loss.total, ent_coef=ent_coef)
+        if self._is_due(self.actor_update_interval):
+            self._actor_and_temperature_step(latent[:batch].detach(), ent_coef, stats)
+        self._update_target_if_due()
+        stats.add(self._n_updates, critic_loss_shifted=loss.shifted, critic_loss_strong=loss.strong)
 
     # --- persistence (SVEA adds no network and no optimiser: the backbone's _get_torch_save_params is complete) ---
 
     def _excluded_save_params(self) -> list[str]:
         # The augmentation is rebuilt from strong_augmentation and its kwargs (which are saved).
-        return [*super()._excluded_save_params(), "_strong_augment", "_last_critic_loss"]
+        return [*super()._excluded_save_params(), "_strong_augment"]
