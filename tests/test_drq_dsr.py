@@ -25,7 +25,6 @@ ABLATIONS = {
     "reward_only": {"use_inverse": False, "use_forward": False},
     "inverse_only": {"use_reward": False, "use_forward": False},
     "forward_only": {"use_reward": False, "use_inverse": False},
-    "one_step_forward": {"forward_objective": "one"},
     "both_kl_terms": {"forward_objective": "one_and_seq"},
     "online_target": {"forward_target": "online"},
     "buffer_action_pi_old": {"adaptive_pi_old": "buffer_action"},
@@ -77,7 +76,7 @@ def test_learns_with_each_preset_and_ablation_and_logs_its_terms(name):
     ):
         present = set(TERM_KEYS[term]) & logged
         assert present == (set(TERM_KEYS[term]) if enabled else set()), (term, logged)
-    assert ("forward_kl_seq" in logged) == (config.use_forward and config.forward_objective != "one")
+    assert ("forward_kl_seq" in logged) == config.use_forward
     assert ("forward_kl_one" in logged) == (config.use_forward and config.forward_objective != "seq")
     assert {"total", "rho_median", "valid_windows"} <= logged
     assert model._n_updates == 80 - 40  # one gradient step per env step after learning_starts

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import pickle
 
 import pytest
 
@@ -33,7 +34,6 @@ def test_both_presets_step_the_encoder_separately_and_joint_stays_an_option() ->
 
 def test_kl_steps_and_target_positions_follow_the_objective() -> None:
     assert DSRConfig().kl_steps == (3,) == DSRConfig().target_positions  # eq. 8: one KL at t+T
-    assert DSRConfig(forward_objective="one").kl_steps == (1,)
     assert DSRConfig(forward_objective="one_and_seq", seq_len=4).kl_steps == (1, 4)
     assert DSRConfig.from_preset("reference").target_positions == ()  # online targets
     assert DSRConfig(use_inverse=False, use_forward=False).kl_steps == ()
@@ -57,7 +57,7 @@ def test_construction_helpers() -> None:
     [
         ({"seq_len": 0}, ValueError, "seq_len must be >= 1"),
         ({"seq_len": 2.0}, TypeError, "seq_len must be an int"),
-        ({"seq_len": 1}, ValueError, "seq_len must be >= 2 with forward_objective='seq'"),
+        ({"seq_len": 1}, ValueError, "seq_len must be >= 2 with use_forward=True"),
         ({"n_freqs": 1}, ValueError, "n_freqs"),
         ({"reward_weight": -1.0}, ValueError, "reward_weight must be >= 0"),
         ({"forward_weight": float("nan")}, ValueError, "forward_weight must be finite"),
@@ -93,8 +93,8 @@ def test_bad_values_name_the_field(overrides: dict, error: type[Exception], matc
             "use encoder_update='separate'",
         ),
         ("reference", {"encoder_update": "joint"}, "or adaptive_timing='before_actor_update'"),
-        ("reference", {"forward_objective": "one"}, "use forward_objective='seq' or 'one_and_seq'"),
-        ("paper", {"forward_objective": "one_and_seq", "seq_len": 1}, "Use forward_objective='one' for T=1"),
+        ("paper", {"forward_objective": "one_and_seq", "seq_len": 1}, "or pass use_forward=False"),
+        ("paper", {"forward_objective": "one"}, r"forward_objective must be one of \['seq', 'one_and_seq'\]"),
     ],
 )
 def test_combinations_that_cannot_be_computed_are_refused_with_the_fix(preset: str, overrides: dict, fix: str) -> None:
@@ -112,3 +112,17 @@ def test_unknown_preset_lists_the_valid_ones_and_every_choice_builds() -> None:
                     DSRConfig.from_preset(preset, **{name: choice})
                 except ValueError as error:  # only the documented combinations may be refused
                     assert "DSRConfig:" in str(error), (preset, name, choice, error)
+
+
+def test_a_config_pickled_with_since_removed_options_loads_at_their_kept_value_and_is_refused_otherwise() -> None:
+    """A model zip stores its DSRConfig pickled; zips saved before adaptive_rho, adaptive_per_sample and
+    forward_objective='one' were removed still load when they hold the one value the code computes."""
+    old = DSRConfig()
+    old.__dict__.update(adaptive_rho="mean_of_ratios", adaptive_per_sample=True)  # a config of the old fields
+    loaded = pickle.loads(pickle.dumps(old))
+    assert loaded == DSRConfig() and sorted(vars(loaded)) == sorted(DSRConfig().to_dict())
+    for removed in ({"adaptive_rho": "ratio_of_means"}, {"adaptive_per_sample": False}, {"forward_objective": "one"}):
+        config = DSRConfig()
+        config.__dict__.update(removed)
+        with pytest.raises(ValueError, match=f"{next(iter(removed))}=.*no longer implemented"):
+            pickle.loads(pickle.dumps(config))

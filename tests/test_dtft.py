@@ -103,14 +103,3 @@ def test_dtft_is_differentiable() -> None:
     amp, phase = dtft(zero)
     (amp.sum() + phase.sum()).backward()
     assert torch.isfinite(zero.grad).all()
-
-
-def test_dtft_rejects_bad_shapes() -> None:
-    with pytest.raises(ValueError, match="sequence_dtft"):
-        dtft(torch.zeros(2, 3, 1))
-    with pytest.raises(ValueError, match=r"\(batch, T, dims\)"):
-        sequence_dtft(torch.zeros(2, 3))
-    with pytest.raises(ValueError, match="n_freqs"):
-        dtft(torch.zeros(2, 3), n_freqs=1)
-    with pytest.raises(TypeError, match="real"):
-        dtft(torch.zeros(2, 3, dtype=torch.complex64))

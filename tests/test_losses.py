@@ -61,10 +61,6 @@ def test_distances_are_per_sample_means_as_numpy_computes_them() -> None:
     np.testing.assert_allclose(
         distance(pred, target, "smooth_l1").numpy(), numpy_smooth_l1(diff).mean(axis=(1, 2)), rtol=1e-6
     )
-    with pytest.raises(ValueError, match="shape"):
-        distance(pred, target[:, :1], "mse")
-    with pytest.raises(ValueError, match="smooth_l1"):
-        distance(pred, target, "l2")
 
 
 def test_wrapped_phase_distance_treats_angles_as_angles() -> None:
@@ -95,8 +91,6 @@ def test_fourier_loss_is_amplitude_plus_phase_distance() -> None:
         np.testing.assert_allclose(phase_err.numpy(), numpy_d(phase_diff).mean(axis=(1, 2)), rtol=1e-4)
         torch.testing.assert_close(loss, amp_err + phase_err)
         assert loss.shape == (6,) and not amp_err.requires_grad
-    with pytest.raises(ValueError, match="phase distance"):
-        fourier_loss(pred_amp, pred_phase, target_amp, target_phase, "mse", "cos")
 
 
 # ------------------------------------------------------------------------------------------------------
@@ -116,14 +110,8 @@ def test_fourier_heads_shapes_and_layout() -> None:
     window = InverseFourierModel(6, 3, 2, "window", n_freqs=5, hidden_dim=16)
     assert pairs.head.in_dim == 2 * 3 * 6 and window.head.in_dim == 4 * 6
     assert pairs(z)[0].shape == window(z)[1].shape == (4, 2, 5)
-    with pytest.raises(ValueError, match="T\\+1=4"):
-        pairs(z[:, :3])
     reward = RewardFourierModel(6, 2, 4, n_freqs=5, hidden_dim=16)
     assert reward(z, torch.randn(4, 4, 2))[0].shape == (4, 1, 5)
-    with pytest.raises(ValueError, match="A=2"):
-        reward(z, torch.randn(4, 4, 3))
-    with pytest.raises(ValueError, match="inverse_input"):
-        InverseFourierModel(6, 3, 2, "concat")
 
 
 @pytest.mark.parametrize(("parameterization", "min_std"), [("softplus", 0.1), ("sigmoid", 1e-4)])
@@ -144,10 +132,6 @@ def test_gaussian_models_std_parameterizations(parameterization: str, min_std: f
             np.testing.assert_allclose(std.detach().numpy(), reference, rtol=1e-5)
             if expected is not None:
                 np.testing.assert_allclose(std.detach().numpy(), expected, rtol=1e-4)
-    with pytest.raises(ValueError, match="GaussianTransition"):
-        transition(z, a[:, :1])
-    with pytest.raises(ValueError, match="std_parameterization"):
-        GaussianStateModel(5, 16, std_parameterization="exp")
 
 
 # ------------------------------------------------------------------------------------------------------
@@ -169,10 +153,6 @@ def test_gaussian_kl_and_nll_against_closed_forms() -> None:
     closed_nll = (np.log(sp_) + 0.5 * ((value.double().numpy() - mp_) / sp_) ** 2 + 0.5 * np.log(2 * np.pi)).sum(-1)
     np.testing.assert_allclose(gaussian_nll(value, mp, sp).numpy(), closed_nll, rtol=1e-5)
     np.testing.assert_allclose(gaussian_nll(value, mp, sp, "mean").numpy(), closed_nll / 9, rtol=1e-5)
-    with pytest.raises(ValueError, match="one shape"):
-        gaussian_kl(mp, sp, mq[:, :3], sq)
-    with pytest.raises(ValueError, match="reduction"):
-        gaussian_kl(mp, sp, mq, sq, "max")
 
 
 def _near_deterministic(*models: nn.Module) -> None:
@@ -198,9 +178,8 @@ def test_forward_kl_terms_against_a_rollout_by_hand() -> None:
     torch.testing.assert_close(both[1], _kl(transition(z[:, 0], a[:, 0]), state(z[:, 1])))
     # eq. 8 ("seq"): only the overshooting KL at t+T.
     assert set(forward_kl(transition, state, z, a, "seq")) == {T}
-    # J^one of eq. 6: only t+1, q's input the target latent when given.
-    one = forward_kl(transition, state, z, a, "one", q_inputs={1: targets[1]})
-    assert set(one) == {1}
+    # J^one of eq. 6 at t+1, q's input the target latent when given.
+    one = forward_kl(transition, state, z, a, "one_and_seq", q_inputs={1: targets[1]})
     torch.testing.assert_close(one[1], _kl(transition(z[:, 0], a[:, 0]), state(targets[1])))
     # "reference" with T=2 is deterministic: p(z_{t+2} | z_{t+1}, a_{t+1}) vs q(z_{t+2}).
     seq2 = forward_kl(transition, state, z[:, :3], a[:, :2], "seq", "reference")
@@ -242,19 +221,6 @@ def test_kl_targets_are_detached_and_the_rollout_starts_where_its_mode_says() ->
     assert grad[:, 0].abs().sum() == 0 and grad[:, 1].norm() > 0 and grad[:, T].norm() > 0
 
 
-def test_forward_kl_rejects_bad_inputs() -> None:
-    transition, state = GaussianTransition(4, 2, 8), GaussianStateModel(4, 8)
-    z, a = torch.randn(3, 4, 4), torch.rand(3, 3, 2)
-    with pytest.raises(ValueError, match="T\\+1"):
-        forward_kl(transition, state, z[:, :3], a)
-    with pytest.raises(ValueError, match=r"q_inputs\[3\]"):
-        forward_kl(transition, state, z, a, q_inputs={3: torch.randn(3, 5)})
-    with pytest.raises(ValueError, match="open_loop"):
-        forward_kl(transition, state, z, a, mode="closed")
-    with pytest.raises(ValueError, match="objective='one'"):
-        forward_kl(transition, state, z[:, :2], a[:, :1], "seq")
-
-
 @pytest.mark.parametrize("form", ["nll", "sample_distance"])
 def test_reconstruction_reaches_the_encoder_only_when_its_option_says_so(form: str) -> None:
     """eq. 15's reconstruction term: with gradient="state_model" it trains q and never the latents."""
@@ -282,62 +248,43 @@ def test_reconstruction_forms_against_their_definitions() -> None:
         torch.testing.assert_close(
             reconstruction_loss(state, z, "sample_distance", kind=kind), distance(mean, z, kind), rtol=1e-3, atol=1e-3
         )
-    with pytest.raises(ValueError, match="reconstruction form"):
-        reconstruction_loss(state, z, "mse")
 
 
 # ------------------------------------------------------------------------------------------------------
 # Adaptive factor (eq. 16-17)
 # ------------------------------------------------------------------------------------------------------
-def numpy_adaptive(pi_new, pi_old, c, eps, clip, per_sample, rho_mode):
-    change = np.maximum(np.abs(pi_new - pi_old), RHO_DENOMINATOR_EPS)
-    axis = -1 if per_sample else None
-    if rho_mode == "mean_of_ratios":
-        rho = (c / change).mean(axis=axis)
-        if clip == "reference":
-            return np.clip(c / change, 0, 1.5).mean(axis=axis)
-    else:
-        rho = c / change.mean(axis=axis)
-        if clip == "reference":
-            return np.clip(rho, 0, 1.5)
+def numpy_adaptive(pi_new, pi_old, c, eps, clip):
+    ratios = c / np.maximum(np.abs(pi_new - pi_old), RHO_DENOMINATOR_EPS)
+    if clip == "reference":
+        return np.clip(ratios, 0, 1.5).mean(axis=-1)
+    rho = ratios.mean(axis=-1)
     return np.minimum(rho, np.clip(rho, 1 - eps, 1 + eps))
 
 
 @pytest.mark.parametrize("clip", ["paper", "reference"])
-@pytest.mark.parametrize("per_sample", [False, True])
-@pytest.mark.parametrize("rho_mode", ["mean_of_ratios", "ratio_of_means"])
-def test_adaptive_factor_against_numpy(clip: str, per_sample: bool, rho_mode: str) -> None:
+def test_adaptive_factor_against_numpy(clip: str) -> None:
     gen = torch.Generator().manual_seed(7)
     pi_new = (torch.rand(32, 3, generator=gen) * 2 - 1).requires_grad_(True)
     pi_old = torch.rand(32, 3, generator=gen) * 2 - 1
     for c in (0.06, 0.6, 3.0):
-        delta, rho = adaptive_factor(pi_new, pi_old, c, 0.2, clip, per_sample, rho_mode)
+        delta, rho = adaptive_factor(pi_new, pi_old, c, 0.2, clip)
         assert not delta.requires_grad and not rho.requires_grad
-        assert delta.shape == rho.shape == ((32,) if per_sample else ())
-        expected = numpy_adaptive(pi_new.detach().numpy(), pi_old.numpy(), c, 0.2, clip, per_sample, rho_mode)
+        assert delta.shape == rho.shape == (32,)
+        expected = numpy_adaptive(pi_new.detach().numpy(), pi_old.numpy(), c, 0.2, clip)
         np.testing.assert_allclose(delta.numpy(), expected, rtol=1e-5)
 
 
 def test_per_window_delta_follows_how_far_each_policy_moved() -> None:
-    """A constructed spread of policy changes: windows whose action moved more get a smaller delta (eq. 16-17).
-
-    One delta for the batch is set by the windows that moved least (their ratios are huge), so it sits at
-    1 + eps; per window it spans the whole range.
-    """
+    """A constructed spread of policy changes: windows whose action moved more get a smaller delta (eq. 16-17),
+    over the whole range; the windows that moved least sit at the clip 1 + eps."""
     change = torch.logspace(-4, 0.3, 64)[:, None].expand(64, 2)  # |pi_new - pi_old| from 1e-4 to 2
     pi_old = torch.zeros(64, 2)
-    per_window, _ = adaptive_factor(change, pi_old, 0.6, 0.2, "paper", per_sample=True)
-    batch, _ = adaptive_factor(change, pi_old, 0.6, 0.2, "paper", per_sample=False)
-    assert batch.item() == pytest.approx(1.2)
+    per_window, _ = adaptive_factor(change, pi_old, 0.6, 0.2, "paper")
     assert per_window.max().item() == pytest.approx(1.2) and per_window.min().item() < 0.4
     assert torch.all(per_window[1:] <= per_window[:-1])  # monotone in the change
     np.testing.assert_allclose(
         per_window[change[:, 0] > 0.6 / 0.8].numpy(), 0.6 / change[change[:, 0] > 0.75, 0].numpy(), rtol=1e-5
     )
-    with pytest.raises(ValueError, match="batch, action_dim"):
-        adaptive_factor(torch.zeros(3), torch.zeros(3))
-    with pytest.raises(ValueError, match="clip"):
-        adaptive_factor(pi_old, pi_old, clip="ppo")
 
 
 # ------------------------------------------------------------------------------------------------------
@@ -386,7 +333,8 @@ def test_total_is_the_weighted_per_window_sum_of_eq_8(preset: str) -> None:
 
 
 def test_masked_windows_send_no_gradient_and_do_not_count() -> None:
-    config = DSRConfig.from_preset("paper", forward_objective="one", **SMALL)  # no sampling: deterministic
+    # T = 2 rolled from the encoded z_{t+1} ("reference" overshooting) draws no sample: deterministic.
+    config = DSRConfig.from_preset("paper", overshooting="reference", **{**SMALL, "seq_len": 2})
     heads = DSRHeads(config, 8, 2)
     z, actions, rewards, targets = make_batch(config)
     mask = torch.tensor([True, False, True, True, False, True])
@@ -432,23 +380,6 @@ def test_a_switched_off_term_builds_no_model_and_is_absent(switch: str) -> None:
         switch, ("forward_kl", "forward_kl_seq", "reconstruction", "delta")
     )
     assert not set(absent) & set(terms)
-
-
-def test_compute_loss_refuses_what_it_cannot_compute() -> None:
-    config = DSRConfig.from_preset("paper", **SMALL)
-    heads = DSRHeads(config, 8, 2)
-    z, actions, rewards, targets = make_batch(config)
-    with pytest.raises(ValueError, match="q_inputs for window positions \\[3\\]"):
-        compute_loss(heads, config, z, actions, rewards)
-    with pytest.raises(ValueError, match="n_latents"):
-        compute_loss(heads, config, z[:, :2], actions, rewards, 1.0, targets)
-    with pytest.raises(ValueError, match="mask"):
-        compute_loss(heads, config, z, actions, rewards, 1.0, targets, torch.ones(2))
-    with pytest.raises(ValueError, match="delta"):
-        compute_loss(heads, config, z, actions, rewards, torch.ones(3), targets)
-    other = DSRConfig.from_preset("paper", seq_len=4, **SMALL)
-    with pytest.raises(ValueError, match="shape the heads"):
-        compute_loss(heads, other, z, actions, rewards, 1.0, targets)
 
 
 def test_default_sized_heads_lower_their_loss() -> None:

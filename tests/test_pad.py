@@ -468,7 +468,7 @@ def test_an_encoder_without_a_convolutional_trunk_is_shared_whole():
     assert np.isfinite(model.logger.name_to_value["train/critic_loss"])
     stats = TrainStats("PAD")
     batch = model.replay_buffer.sample(8)
-    model._drq_step(batch.observations, batch.actions, batch.next_observations, batch.rewards, batch.dones, stats)
+    model._update(batch.observations, batch.actions, batch.next_observations, batch.rewards, batch.dones, stats)
     assert "inverse_dynamics_loss" in stats.finalize()
 
 

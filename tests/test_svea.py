@@ -148,7 +148,7 @@ def test_a_steps_critic_loss_is_the_hand_computed_objective_on_the_shifted_and_t
 
     model._target_q = recording_target_q
     stats = TrainStats("SVEA")
-    model._drq_step(batch.observations, batch.actions, batch.next_observations, batch.rewards, batch.dones, stats)
+    model._update(batch.observations, batch.actions, batch.next_observations, batch.rewards, batch.dones, stats)
     (target,) = targets
     target = target.numpy()
     with th.no_grad():  # a shift of 0 pixels leaves the observation as it is
@@ -183,16 +183,16 @@ def test_the_target_and_the_actor_never_see_the_strong_augmentation():
     checked = {"target": 0, "critic": 0, "actor": 0}
     raw: dict[str, th.Tensor] = {}
     critic_latents: list[th.Tensor] = []
-    drq_step, target_q, critic_loss, actor_step = (
-        model._drq_step,
+    update, target_q, q_values, actor_step = (
+        model._update,
         model._target_q,
-        model._critic_loss,
+        model.critic.q_values,
         model._actor_and_temperature_step,
     )
 
-    def recording_drq_step(observations, actions, next_observations, *args):
+    def recording_update(observations, actions, next_observations, *args):
         raw.update(observations=observations, next_observations=next_observations)
-        drq_step(observations, actions, next_observations, *args)
+        update(observations, actions, next_observations, *args)
         assert th.equal(strong.inputs[-1], observations)  # the strong augmentation of the (shifted) observations
 
     def recording_target_q(next_latent, next_target_latent, *args):
@@ -206,22 +206,23 @@ def test_the_target_and_the_actor_never_see_the_strong_augmentation():
         checked["target"] += 1
         return target_q(next_latent, next_target_latent, *args)
 
-    def recording_critic_loss(latent, actions, target):
-        batch = actions.shape[0]
-        with th.no_grad():
-            expected = model.policy.encoder(th.cat([raw["observations"], invert(raw["observations"])]))
-        th.testing.assert_close(latent.detach(), expected)  # shifted stream first, then the strong one
-        critic_latents.append(latent.detach()[:batch].clone())
-        checked["critic"] += 1
-        return critic_loss(latent, actions, target)
+    def recording_q_values(latent, actions):
+        batch = raw["observations"].shape[0]
+        if latent.shape[0] == 2 * batch:  # the critic loss's call (the actor's has one row per observation)
+            with th.no_grad():
+                expected = model.policy.encoder(th.cat([raw["observations"], invert(raw["observations"])]))
+            th.testing.assert_close(latent.detach(), expected)  # shifted stream first, then the strong one
+            critic_latents.append(latent.detach()[:batch].clone())
+            checked["critic"] += 1
+        return q_values(latent, actions)
 
     def recording_actor_step(latent, *args):
         assert th.equal(latent, critic_latents[-1])  # the shifted observations' latent
         checked["actor"] += 1
         return actor_step(latent, *args)
 
-    model._drq_step, model._target_q = recording_drq_step, recording_target_q
-    model._critic_loss, model._actor_and_temperature_step = recording_critic_loss, recording_actor_step
+    model._update, model._target_q = recording_update, recording_target_q
+    model.critic.q_values, model._actor_and_temperature_step = recording_q_values, recording_actor_step
     model.learn(25)  # 5 gradient steps
     assert checked == {"target": 5, "critic": 5, "actor": 3}
     assert len(strong.inputs) == 5
@@ -233,13 +234,12 @@ def test_the_strong_augmentation_is_applied_to_the_critics_shifted_images():
     strong = RecordingInversion()
     model = small_svea(seed=2, strong_augmentation=strong, n_q_augs=2, learning_starts=20)
     critic_inputs: list[th.Tensor] = []
-    sac_update = model._sac_update
 
-    def recording_sac_update(obs_aug, actions, *args):
-        critic_inputs.append(obs_aug.clone())
-        sac_update(obs_aug, actions, *args)
+    def record_critic_images(encoder, inputs):  # the critic's encoder pass holds both streams: 2 * M * B images
+        if inputs[0].shape[0] == 4 * model.batch_size:
+            critic_inputs.append(inputs[0].clone())
 
-    model._sac_update = recording_sac_update
+    model.policy.encoder.register_forward_pre_hook(record_critic_images)
     model.learn(23)
     for images, shifted in zip(critic_inputs, strong.inputs, strict=True):
         assert images.shape[0] == 2 * shifted.shape[0] == 4 * model.batch_size
@@ -260,7 +260,7 @@ def test_save_load_round_trips_the_settings_and_optimisers_and_resumes(tmp_path)
     model.save_replay_buffer(tmp_path / "buffer")
     with zipfile.ZipFile(tmp_path / "svea.zip") as archive:
         data = json.loads(archive.read("data"))
-    assert "_strong_augment" not in data and "_last_critic_loss" not in data  # rebuilt, not stored
+    assert "_strong_augment" not in data  # rebuilt, not stored
     loaded = SVEA.load(tmp_path / "svea.zip", env=PixelPointMassEnv(size=24))
     assert state_equal(model.policy.state_dict(), loaded.policy.state_dict())
     for saved, restored in zip(model._optimizers(), loaded._optimizers(), strict=True):  # actor, critic
