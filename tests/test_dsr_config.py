@@ -13,10 +13,8 @@ from sb3_dsr.drq_dsr.config import CHOICES, PRESETS, DSRConfig
 def test_presets_differ_in_exactly_the_listed_fields() -> None:
     paper, reference = DSRConfig.from_preset("paper"), DSRConfig.from_preset("reference")
     assert paper == DSRConfig()
-    assert paper.differences(reference) == {
-        key: (getattr(paper, key), value) for key, value in PRESETS["reference"].items()
-    }
-    assert set(PRESETS["reference"]) == set(paper.differences(reference))
+    differences = {key: value for key, value in reference.to_dict().items() if getattr(paper, key) != value}
+    assert differences == PRESETS["reference"]
     assert (paper.seq_len, paper.n_freqs, paper.hidden_dim, paper.dynamics_hidden_dim) == (3, 20, 512, 1024)
     assert (paper.window_length, paper.n_latents, paper.effective_reward_seq_len) == (3, 4, 3)
     assert (reference.window_length, reference.n_latents, reference.effective_reward_seq_len) == (4, 4, 4)

@@ -208,8 +208,8 @@ class DSRConfig:
 
     # --- how the encoder is updated ---------------------------------------------------------------
     encoder_update: str = "separate"
-    """How the encoder's two losses are stepped. ``"separate"`` (Algorithm 1, lines 246-247: "train the
-    actor-critic", then "train the auxiliary task"; the authors' code keeps two Adam optimizers on the encoder):
+    """How the encoder's two losses are stepped. ``"separate"`` (Algorithm 1, lines 14-15: "Train the
+    Actor-Critic", then "Train the auxiliary task"; the authors' code keeps two Adam optimizers on the encoder):
     the critic's update (critic optimizer: encoder and Q heads), the actor's, then the DSR loss on freshly
     shifted window encodings through the updated encoder, stepped by the DSR optimizer, which owns the DSR heads
     and the encoder with Adam state of its own. ``"joint"``: one backward of critic loss + DSR loss through shared
@@ -226,7 +226,9 @@ class DSRConfig:
 
     # --- update schedule and sizes ---------------------------------------------------------------
     minibatches_per_step: int = 1
-    """Number of critic + actor + DSR updates per gradient step (Algorithm 1: 1; the authors' code: 2)."""
+    """Number of critic + actor + DSR updates per gradient step (Algorithm 1: 1; the authors' code: 2). All of
+    them see one gradient-step count, as in the authors' loop: with 2, the actor and the target (due every 2
+    steps) are updated twice on even steps and not on odd ones (``DrQDSR.train`` explains it)."""
 
     hidden_dim: int = 512
     """Hidden width of the Fourier heads F_im and F_rm (Linear -> LayerNorm -> ReLU -> Linear)."""
@@ -399,11 +401,6 @@ class DSRConfig:
     def to_dict(self) -> dict[str, Any]:
         """All fields as a plain dict (for logging and for saving with a model)."""
         return dataclasses.asdict(self)
-
-    def differences(self, other: DSRConfig) -> dict[str, tuple[Any, Any]]:
-        """The fields whose values differ between ``self`` and ``other``: ``{name: (self's, other's)}``."""
-        mine, theirs = self.to_dict(), other.to_dict()
-        return {key: (mine[key], theirs[key]) for key in mine if mine[key] != theirs[key]}
 
 
 def _check_field_names(options: Mapping[str, Any], where: str) -> None:

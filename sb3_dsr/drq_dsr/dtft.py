@@ -9,47 +9,47 @@ from __future__ import annotations
 import functools
 import math
 
-import torch
+import torch as th
 from torch import Tensor
 
 __all__ = ["dtft", "sequence_dtft"]
 
 
 @functools.lru_cache(maxsize=64)
-def _dtft_basis(seq_len: int, n_freqs: int, device: torch.device, dtype: torch.dtype) -> tuple[Tensor, Tensor]:
+def _dtft_basis(seq_len: int, n_freqs: int, device: th.device, dtype: th.dtype) -> tuple[Tensor, Tensor]:
     """The real DTFT tables ``cos(w_j n)`` and ``-sin(w_j n)``, each (T, k), cached per device and dtype.
 
     ``w_j n = pi * n (2j - (k-1)) / (k-1)``: the integer numerator is reduced modulo 2(k-1) before the
     float64 cos/sin, and values within 1e-12 of 0 are set to +0.0. At ``w = +-pi`` the sine is then exactly
     zero, so ``Im F(+-pi)`` is exactly 0, as it is mathematically for a real sequence.
     """
-    n = torch.arange(seq_len, dtype=torch.int64)[:, None]  # (T, 1)
-    j = torch.arange(n_freqs, dtype=torch.int64)[None, :]  # (1, k)
-    numerator = torch.remainder(n * (2 * j - (n_freqs - 1)), 2 * (n_freqs - 1))  # (T, k) integers
-    angle = math.pi * numerator.to(torch.float64) / (n_freqs - 1)  # w_j * n mod 2 pi
-    cos, neg_sin = torch.cos(angle), -torch.sin(angle)
-    cos = torch.where(cos.abs() < 1e-12, 0.0, cos)
-    neg_sin = torch.where(neg_sin.abs() < 1e-12, 0.0, neg_sin)
+    n = th.arange(seq_len, dtype=th.int64)[:, None]  # (T, 1)
+    j = th.arange(n_freqs, dtype=th.int64)[None, :]  # (1, k)
+    numerator = th.remainder(n * (2 * j - (n_freqs - 1)), 2 * (n_freqs - 1))  # (T, k) integers
+    angle = math.pi * numerator.to(th.float64) / (n_freqs - 1)  # w_j * n mod 2 pi
+    cos, neg_sin = th.cos(angle), -th.sin(angle)
+    cos = th.where(cos.abs() < 1e-12, 0.0, cos)
+    neg_sin = th.where(neg_sin.abs() < 1e-12, 0.0, neg_sin)
     return cos.to(device=device, dtype=dtype), neg_sin.to(device=device, dtype=dtype)
 
 
 def _dtft_last_dim(x: Tensor, n_freqs: int) -> tuple[Tensor, Tensor]:
     """DTFT over the last dimension: x (..., T) -> amplitude, phase (..., k)."""
-    if x.dtype not in (torch.float32, torch.float64):
-        x = x.to(torch.float32)  # ints, bools, half precision: computed (and returned) in float32
+    if x.dtype not in (th.float32, th.float64):
+        x = x.to(th.float32)  # ints, bools, half precision: computed (and returned) in float32
     cos, neg_sin = _dtft_basis(x.shape[-1], n_freqs, x.device, x.dtype)  # (T, k) each
     re = x @ cos  # (..., k)   Re F(w) = sum_n x_n cos(w n)
     im = x @ neg_sin  # (..., k)   Im F(w) = -sum_n x_n sin(w n)
     # Canonical zeros: -0.0 -> +0.0, so that atan2(+0, Re < 0) = +pi and the phase lies in (-pi, pi].
-    re = torch.where(re == 0, 0.0, re)
-    im = torch.where(im == 0, 0.0, im)
+    re = th.where(re == 0, 0.0, re)
+    im = th.where(im == 0, 0.0, im)
     # F = 0 has amplitude 0 and, by convention, phase 0; the double `where` keeps the gradient there at 0
     # instead of NaN (d|F| and d atan2 are undefined at the origin).
     nonzero = (re != 0) | (im != 0)
-    re_safe = torch.where(nonzero, re, 1.0)
-    im_safe = torch.where(nonzero, im, 0.0)
-    amplitude = torch.where(nonzero, torch.hypot(re_safe, im_safe), 0.0)  # |F(w)|
-    phase = torch.where(nonzero, torch.atan2(im_safe, re_safe), 0.0)  # atan2(Im F, Re F)
+    re_safe = th.where(nonzero, re, 1.0)
+    im_safe = th.where(nonzero, im, 0.0)
+    amplitude = th.where(nonzero, th.hypot(re_safe, im_safe), 0.0)  # |F(w)|
+    phase = th.where(nonzero, th.atan2(im_safe, re_safe), 0.0)  # atan2(Im F, Re F)
     return amplitude, phase
 
 

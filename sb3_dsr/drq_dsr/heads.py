@@ -7,8 +7,8 @@ k = number of frequencies.
 
 from __future__ import annotations
 
-import torch
-import torch.nn.functional as F
+import torch as th
+from th.nn import functional as F
 from torch import Tensor, nn
 
 from sb3_dsr.drq_dsr.config import DSRConfig
@@ -88,7 +88,7 @@ class InverseFourierModel(nn.Module):
         """z_window (B, T+1, L) = z_t .. z_{t+T} -> ``(amplitude, phase)``, each (B, A, k)."""
         batch, T = z_window.shape[0], self.seq_len
         if self.inverse_input == "pairs":
-            x = torch.cat([z_window[:, :T].reshape(batch, -1), z_window[:, 1:].reshape(batch, -1)], dim=1)  # (B, 2TL)
+            x = th.cat([z_window[:, :T].reshape(batch, -1), z_window[:, 1:].reshape(batch, -1)], dim=1)  # (B, 2TL)
         else:
             x = z_window.reshape(batch, -1)  # (B, (T+1) L)
         return self.head(x)
@@ -110,7 +110,7 @@ class RewardFourierModel(nn.Module):
     def forward(self, z: Tensor, a: Tensor) -> tuple[Tensor, Tensor]:
         """z (B, Tr, L), a (B, Tr, A) -> ``(amplitude, phase)``, each (B, 1, k)."""
         batch = z.shape[0]
-        x = torch.cat([z.reshape(batch, -1), a.reshape(batch, -1).to(z.dtype)], dim=1)  # (B, Tr (L + A))
+        x = th.cat([z.reshape(batch, -1), a.reshape(batch, -1).to(z.dtype)], dim=1)  # (B, Tr (L + A))
         return self.head(x)
 
 
@@ -121,7 +121,7 @@ def bounded_std(raw: Tensor, parameterization: str = "softplus", min_std: float 
     ``min_std + (SIGMA_MAX - min_std) * sigmoid(raw)`` (the authors' code, min_std = 1e-4).
     """
     if parameterization == "sigmoid":
-        return min_std + (SIGMA_MAX - min_std) * torch.sigmoid(raw)
+        return min_std + (SIGMA_MAX - min_std) * th.sigmoid(raw)
     return min_std + F.softplus(raw)
 
 
@@ -161,7 +161,7 @@ class GaussianTransition(_GaussianModel):
 
     def forward(self, z: Tensor, a: Tensor) -> tuple[Tensor, Tensor]:
         """z (..., L), a (..., A) -> ``(mean, std)``, each (..., L)."""
-        return self._gaussian(torch.cat([z, a.to(z.dtype)], dim=-1))
+        return self._gaussian(th.cat([z, a.to(z.dtype)], dim=-1))
 
 
 class GaussianStateModel(_GaussianModel):

@@ -19,8 +19,8 @@ from __future__ import annotations
 
 import math
 
-import torch
-import torch.nn.functional as F
+import torch as th
+from th.nn import functional as F
 from torch import Tensor
 
 from sb3_dsr.drq_dsr.config import DSRConfig
@@ -68,7 +68,7 @@ def distance(pred: Tensor, target: Tensor, kind: str = "mse") -> Tensor:
 
 def wrap_angle(angle: Tensor) -> Tensor:
     """``angle`` wrapped into [-pi, pi); its gradient is 1 almost everywhere."""
-    return torch.remainder(angle + math.pi, 2.0 * math.pi) - math.pi
+    return th.remainder(angle + math.pi, 2.0 * math.pi) - math.pi
 
 
 def fourier_loss(
@@ -91,7 +91,7 @@ def fourier_loss(
     difference = pred_phase - target_phase  # (B, D, k)
     if phase_distance == "wrapped":
         difference = wrap_angle(difference)
-    phase_err = distance(difference, torch.zeros_like(difference), kind)  # (B,)
+    phase_err = distance(difference, th.zeros_like(difference), kind)  # (B,)
     return amp_err + phase_err, amp_err.detach(), phase_err.detach()
 
 
@@ -113,19 +113,19 @@ def gaussian_kl(mean_p: Tensor, std_p: Tensor, mean_q: Tensor, std_q: Tensor, re
     """
     var_ratio = (std_p / std_q) ** 2  # (..., L)
     mahalanobis = ((mean_p - mean_q) / std_q) ** 2  # (..., L)
-    kl = 0.5 * (var_ratio + mahalanobis - 1.0) - torch.log(std_p / std_q)  # (..., L)
+    kl = 0.5 * (var_ratio + mahalanobis - 1.0) - th.log(std_p / std_q)  # (..., L)
     return _reduce_latent(kl, reduction)
 
 
 def gaussian_nll(value: Tensor, mean: Tensor, std: Tensor, reduction: str = "sum") -> Tensor:
     """-log N(value; mean, diag(std^2)), reduced over the last dimension like :func:`gaussian_kl`."""
-    nll = torch.log(std) + 0.5 * ((value - mean) / std) ** 2 + 0.5 * _LOG_2PI  # (..., L)
+    nll = th.log(std) + 0.5 * ((value - mean) / std) ** 2 + 0.5 * _LOG_2PI  # (..., L)
     return _reduce_latent(nll, reduction)
 
 
 def _rsample(mean: Tensor, std: Tensor) -> Tensor:
     """Reparameterised sample of N(mean, std^2): mean + std * noise (gradient flows to mean and std)."""
-    return mean + std * torch.randn_like(std)
+    return mean + std * th.randn_like(std)
 
 
 def forward_kl(
@@ -231,13 +231,13 @@ def adaptive_factor(
     :param clip: ``"paper"`` | ``"reference"``.
     :return: ``(delta, rho)``, each (B,).
     """
-    with torch.no_grad():
+    with th.no_grad():
         change = (pi_new.detach() - pi_old.detach()).abs().clamp_min(RHO_DENOMINATOR_EPS)  # (B, A)
         ratios = c / change  # (B, A)
         rho = ratios.mean(dim=-1)
         if clip == "reference":
             return ratios.clamp(0.0, 1.5).mean(dim=-1), rho
-        return torch.minimum(rho, rho.clamp(1.0 - eps, 1.0 + eps)), rho  # eq. 16
+        return th.minimum(rho, rho.clamp(1.0 - eps, 1.0 + eps)), rho  # eq. 16
 
 
 # =====================================================================================================
@@ -251,11 +251,11 @@ def masked_mean(values: Tensor, mask: Tensor | None) -> Tensor:
     return (values * weights).sum() / weights.sum().clamp_min(1.0)
 
 
-def reward_target_weights(config: DSRConfig, gamma: float, device: torch.device, dtype: torch.dtype) -> Tensor:
+def reward_target_weights(config: DSRConfig, gamma: float, device: th.device, dtype: th.dtype) -> Tensor:
     """(T,) factors of r_t .. r_{t+T-1} before the DTFT: ``reward_discount ** n`` (times ``gamma ** n`` with
     ``reward_discount_gamma``)."""
     base = config.reward_discount * (gamma if config.reward_discount_gamma else 1.0)
-    return base ** torch.arange(config.seq_len, device=device, dtype=dtype)
+    return base ** th.arange(config.seq_len, device=device, dtype=dtype)
 
 
 def compute_loss(
@@ -301,7 +301,7 @@ def compute_loss(
     total = z_window.new_zeros(z_window.shape[0])  # (B,)
 
     if heads.inverse is not None:  # eq. 11-12
-        with torch.no_grad():
+        with th.no_grad():
             target_amp, target_phase = sequence_dtft(actions[:, :T].to(z_window.dtype), k)  # (B, A, k) each
         pred_amp, pred_phase = heads.inverse(z_window[:, : T + 1])  # (B, A, k) each
         loss, amp_err, phase_err = fourier_loss(
@@ -311,7 +311,7 @@ def compute_loss(
         total = total + config.inverse_weight * loss
 
     if heads.reward is not None:  # eq. 13
-        with torch.no_grad():
+        with th.no_grad():
             weights = reward_target_weights(config, gamma, rewards.device, z_window.dtype)  # (T,)
             target_amp, target_phase = dtft(rewards[:, :T].to(z_window.dtype) * weights, k)  # (B, k) each
         pred_amp, pred_phase = heads.reward(z_window[:, :Tr], actions[:, :Tr])  # (B, 1, k) each
@@ -337,7 +337,7 @@ def compute_loss(
             per_window["forward_kl_one"] = kls[1]
         per_window["forward_kl_seq"] = kls[T]
         per_window["forward_kl"] = kl
-        delta_t = torch.as_tensor(delta, dtype=z_window.dtype, device=z_window.device).detach()
+        delta_t = th.as_tensor(delta, dtype=z_window.dtype, device=z_window.device).detach()
         forward = delta_t * kl
         per_window["delta"] = delta_t.expand_as(kl)
         if config.reconstruction_weight > 0:
