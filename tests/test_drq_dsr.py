@@ -397,6 +397,19 @@ def test_reference_encoder_has_no_tanh_and_rewards_are_discounted_by_gamma(monke
         small_model("reference", policy_kwargs=dict(net_arch=[64], encoder_kwargs=dict(use_tanh=True)))
 
 
+def test_reference_updates_the_actor_twice_on_even_gradient_steps_and_not_on_odd_ones():
+    """minibatches_per_step=2 runs two full updates under one gradient-step count (the authors' loop): the actor,
+    due every 2 steps, is updated 2, 0, 2, 0 times by successive train(1) calls from an even step."""
+    model = small_model("reference", seed=4)
+    model.learn(50)
+    counts = []
+    for _ in range(4):
+        even, before = model._n_updates % 2 == 0, model._actor_updates
+        model.train(gradient_steps=1, batch_size=16)
+        counts.append((even, model._actor_updates - before))
+    assert sorted(counts) == [(False, 0), (False, 0), (True, 2), (True, 2)]
+
+
 def test_reference_delta_is_taken_after_the_actor_update_on_fresh_shifts(monkeypatch):
     model = small_model("reference", seed=8, actor_update_interval=1)
     model.learn(50)
