@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 import torch as th
-from th.distributions import Normal, kl_divergence
 from torch import nn
+from torch.distributions import Normal, kl_divergence
 
 from sb3_dsr.drq_dsr.config import DSRConfig
 from sb3_dsr.drq_dsr.heads import (

@@ -8,8 +8,8 @@ k = number of frequencies.
 from __future__ import annotations
 
 import torch as th
-from th.nn import functional as F
 from torch import Tensor, nn
+from torch.nn import functional as F
 
 from sb3_dsr.drq_dsr.config import DSRConfig
 

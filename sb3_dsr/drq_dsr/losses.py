@@ -20,8 +20,8 @@ from __future__ import annotations
 import math
 
 import torch as th
-from th.nn import functional as F
 from torch import Tensor
+from torch.nn import functional as F
 
 from sb3_dsr.drq_dsr.config import DSRConfig
 from sb3_dsr.drq_dsr.dtft import dtft, sequence_dtft

@@ -84,8 +84,6 @@ class PAD(BaselineDrQ):
     :param ss_shared_layers: how many of the encoder's convolutions the SS branch shares, from the first; the
         branch has the others as its own copies. None: all of them (PAD's default, num_shared_layers=-1; PAD's
         scripts share 8 of 11).
-    :param ss_features_dim: size of the SS branch's features; None: the policy's ``features_dim``
-        (PAD uses one encoder_feature_dim, 100, for all its encoders).
     :param ss_net_arch: hidden layers of the inverse-dynamics MLP (PAD: two of hidden_dim = 1024).
     :param adaptation_kwargs: the default options of the deployment adaptation
         (:class:`~sb3_dsr.pad.adaptation.PolicyAdapter`: ``batch_size``, ``gradient_steps``, ``lr``, ``reset``,
@@ -141,7 +139,6 @@ class PAD(BaselineDrQ):
         ss_lr: float = 1e-3,
         ss_encoder_lr: float = 1e-3,
         ss_shared_layers: int | None = None,
-        ss_features_dim: int | None = None,
         ss_net_arch: list[int] | None = None,
         adaptation_kwargs: dict[str, Any] | None = None,
         optimize_memory_usage: bool = False,
@@ -206,7 +203,6 @@ class PAD(BaselineDrQ):
         self.ss_lr = ss_lr
         self.ss_encoder_lr = ss_encoder_lr
         self.ss_shared_layers = ss_shared_layers
-        self.ss_features_dim = ss_features_dim
         self.ss_net_arch = [1024, 1024] if ss_net_arch is None else list(ss_net_arch)
         check_adaptation_kwargs(dict(adaptation_kwargs or {}))
         self.adaptation_kwargs = dict(adaptation_kwargs or {})
@@ -221,7 +217,7 @@ class PAD(BaselineDrQ):
         self._active_adapter = None
         encoder = self.policy.encoder
         action_dim = int(np.prod(self.action_space.shape))
-        features_dim = self.ss_features_dim or self.policy.features_dim
+        features_dim = self.policy.features_dim  # PAD: one encoder_feature_dim (100) for all its encoders
         if isinstance(encoder, PixelEncoder):
             n_convs = len(encoder.conv_layers)
             shared = n_convs if self.ss_shared_layers is None else self.ss_shared_layers
