@@ -25,7 +25,6 @@ ABLATIONS = {
     "reward_only": {"use_inverse": False, "use_forward": False},
     "inverse_only": {"use_reward": False, "use_forward": False},
     "forward_only": {"use_reward": False, "use_inverse": False},
-    "one_step_forward": {"forward_objective": "one"},
     "both_kl_terms": {"forward_objective": "one_and_seq"},
     "online_target": {"forward_target": "online"},
     "buffer_action_pi_old": {"adaptive_pi_old": "buffer_action"},
@@ -77,7 +76,7 @@ def test_learns_with_each_preset_and_ablation_and_logs_its_terms(name):
     ):
         present = set(TERM_KEYS[term]) & logged
         assert present == (set(TERM_KEYS[term]) if enabled else set()), (term, logged)
-    assert ("forward_kl_seq" in logged) == (config.use_forward and config.forward_objective != "one")
+    assert ("forward_kl_seq" in logged) == config.use_forward
     assert ("forward_kl_one" in logged) == (config.use_forward and config.forward_objective != "seq")
     assert {"total", "rho_median", "valid_windows"} <= logged
     assert model._n_updates == 80 - 40  # one gradient step per env step after learning_starts
@@ -396,6 +395,19 @@ def test_reference_encoder_has_no_tanh_and_rewards_are_discounted_by_gamma(monke
     assert all(call["gamma"] == 0.9 for call in recorder.calls)
     with pytest.raises(ValueError, match="encoder_tanh"):
         small_model("reference", policy_kwargs=dict(net_arch=[64], encoder_kwargs=dict(use_tanh=True)))
+
+
+def test_reference_updates_the_actor_twice_on_even_gradient_steps_and_not_on_odd_ones():
+    """minibatches_per_step=2 runs two full updates under one gradient-step count (the authors' loop): the actor,
+    due every 2 steps, is updated 2, 0, 2, 0 times by successive train(1) calls from an even step."""
+    model = small_model("reference", seed=4)
+    model.learn(50)
+    counts = []
+    for _ in range(4):
+        even, before = model._n_updates % 2 == 0, model._actor_updates
+        model.train(gradient_steps=1, batch_size=16)
+        counts.append((even, model._actor_updates - before))
+    assert sorted(counts) == [(False, 0), (False, 0), (True, 2), (True, 2)]
 
 
 def test_reference_delta_is_taken_after_the_actor_update_on_fresh_shifts(monkeypatch):

@@ -18,6 +18,7 @@ from torch.nn import functional as F
 
 from sb3_dsr.common.baseline import BaselineDrQ
 from sb3_dsr.common.checks import TrainStats
+from sb3_dsr.drq.drq import step
 from sb3_dsr.drq.policies import CnnPolicy, DrQPolicy, PixelEncoder
 from sb3_dsr.pad.adaptation import AdaptationEvalMixin, PolicyAdapter, check_adaptation_kwargs
 from sb3_dsr.pad.heads import InverseDynamicsHead
@@ -83,8 +84,6 @@ class PAD(BaselineDrQ):
     :param ss_shared_layers: how many of the encoder's convolutions the SS branch shares, from the first; the
         branch has the others as its own copies. None: all of them (PAD's default, num_shared_layers=-1; PAD's
         scripts share 8 of 11).
-    :param ss_features_dim: size of the SS branch's features; None: the policy's ``features_dim``
-        (PAD uses one encoder_feature_dim, 100, for all its encoders).
     :param ss_net_arch: hidden layers of the inverse-dynamics MLP (PAD: two of hidden_dim = 1024).
     :param adaptation_kwargs: the default options of the deployment adaptation
         (:class:`~sb3_dsr.pad.adaptation.PolicyAdapter`: ``batch_size``, ``gradient_steps``, ``lr``, ``reset``,
@@ -143,7 +142,6 @@ class PAD(BaselineDrQ):
         ss_lr: float = 1e-3,
         ss_encoder_lr: float = 1e-3,
         ss_shared_layers: int | None = None,
-        ss_features_dim: int | None = None,
         ss_net_arch: list[int] | None = None,
         adaptation_kwargs: dict[str, Any] | None = None,
         optimize_memory_usage: bool = False,
@@ -208,7 +206,6 @@ class PAD(BaselineDrQ):
         self.ss_lr = ss_lr
         self.ss_encoder_lr = ss_encoder_lr
         self.ss_shared_layers = ss_shared_layers
-        self.ss_features_dim = ss_features_dim
         self.ss_net_arch = [1024, 1024] if ss_net_arch is None else list(ss_net_arch)
         check_adaptation_kwargs(dict(adaptation_kwargs or {}))
         self.adaptation_kwargs = dict(adaptation_kwargs or {})
@@ -223,7 +220,7 @@ class PAD(BaselineDrQ):
         self._active_adapter = None
         encoder = self.policy.encoder
         action_dim = int(np.prod(self.action_space.shape))
-        features_dim = self.ss_features_dim or self.policy.features_dim
+        features_dim = self.policy.features_dim  # PAD: one encoder_feature_dim (100) for all its encoders
         if isinstance(encoder, PixelEncoder):
             n_convs = len(encoder.conv_layers)
             shared = n_convs if self.ss_shared_layers is None else self.ss_shared_layers
@@ -299,7 +296,7 @@ class PAD(BaselineDrQ):
         through ``encoder`` and ``head`` (the model's own by default, an adapted copy's in deployment)."""
         return F.mse_loss(self.predict_actions(observations, next_observations, encoder, head), actions)
 
-    def _drq_step(
+    def _update(
         self,
         observations: th.Tensor,
         actions: th.Tensor,
@@ -308,16 +305,15 @@ class PAD(BaselineDrQ):
         dones: th.Tensor,
         stats: TrainStats,
     ) -> None:
+        """One PAD gradient step (PAD's ``update``): DrQ's SAC update, then the self-supervised update when due."""
         obs_aug = self.augment(observations, self.n_q_augs)  # (M*B, C, h, w)
         next_obs_aug = self.augment(next_observations, self.n_target_augs)
         self._sac_update(obs_aug, actions, next_obs_aug, rewards, dones, stats)
-        if self._n_updates % self.ss_update_interval == 0:
+        if self._is_due(self.ss_update_interval):
             batch = actions.shape[0]
             # The critic's augmented images, as PAD's update_inv reads the critic's crops.
             loss = self.self_supervised_loss(obs_aug[:batch], next_obs_aug[:batch], actions)
-            self.ss_optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            self.ss_optimizer.step()
+            step(loss, self.ss_optimizer)
             stats.add(self._n_updates, inverse_dynamics_loss=loss)
         self._copy_batch_norm_stats_if_due()
 
