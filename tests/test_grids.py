@@ -152,3 +152,22 @@ def test_update_order_grid_runs_drq_and_both_update_orders_in_fp32_each_in_its_o
     assert len({run_dir("root", s) for s in by_seed}) == 3 and len({results_dir("r", s) for s in by_seed}) == 3
     assert [s.label for s in select(specs, algos=["drq_dsr-joint"])] == ["drq_dsr-joint"] * 3
     assert {s.label for s in select(specs, algos=["drq_dsr"])} == {"drq_dsr", "drq_dsr-joint"}
+
+
+def test_dmc_terms_grid_is_update_orders_paper_run_with_the_forward_term_off():
+    """The references are update_order's runs, so every setting but the variant's dsr_kwargs must be theirs."""
+    from sb3_dsr.experiments.layout import results_dir
+
+    terms = grid("dmc_terms")
+    paper = {s.seed: s for s in grid("update_order") if s.label == "drq_dsr"}
+    assert [(s.label, s.seed) for s in terms] == [("drq_dsr-no_forward", seed) for seed in (0, 1, 2)]
+    for spec in terms:
+        reference = paper[spec.seed]
+        extra = [a for a in spec.args if a not in reference.args]
+        assert extra == ["dsr_kwargs:dict(preset='paper', use_forward=False)"]
+        assert (spec.env, spec.n_timesteps, spec.save_freq) == (
+            reference.env,
+            reference.n_timesteps,
+            reference.save_freq,
+        )
+        assert results_dir("r", spec) != results_dir("r", reference)
