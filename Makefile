@@ -12,7 +12,7 @@ SEED ?= 0
 LOGDIR ?= logs
 THREADS ?= 1
 
-.PHONY: install test test-fast test-lib test-zoo-oldest footage video-table davis driving-reference lint format train bench-train bench-speed bench-memory bench-zoo-hook bench-envs obs-grid driving-strip bench-dmc bench-driving bench-mini bench-gen bench-toy bench-smoke collect evidence report report-docs clean
+.PHONY: install gpu-wheels test test-fast test-lib test-zoo-oldest footage video-table davis driving-reference lint format train bench-train bench-speed bench-memory bench-zoo-hook bench-envs obs-grid driving-strip bench-dmc bench-driving bench-mini bench-gen bench-toy bench-smoke collect evidence report report-docs clean
 
 # Every layer (setup.cfg's extras: envs, zoo, research, ray) and the test tools. An editable install cannot carry
 # the rl-zoo3 start-up hook (sb3_dsr_zoo.pth): install-hook writes it.
@@ -24,6 +24,23 @@ $(STAMP): setup.cfg setup.py constraints.txt
 	touch $(STAMP)
 
 install: $(STAMP)
+
+# benchmarks/gpu_check.sh on a borrowed GPU machine that reaches no package registry (Python 3.12 with torch,
+# numpy, scipy, matplotlib, opencv): the wheels of benchmarks/gpu_wheels.txt, versions from constraints.txt, go to
+# GPU_WHEELS (carry it with the working tree: 64 MiB in all); gpu_check.sh installs them when it finds the folder.
+GPU_WHEELS ?= .cache/gpu-wheels
+GPU_WHEEL_TAGS = --only-binary=:all: --python-version 3.12 --implementation cp --platform manylinux2014_x86_64 \
+	--platform manylinux_2_17_x86_64 --platform manylinux_2_28_x86_64
+gpu-wheels:
+	rm -rf $(GPU_WHEELS) && mkdir -p $(GPU_WHEELS)
+	$(if $(wildcard $(PYTHON)),$(PYTHON),python3) -m pip download -q --no-deps $(GPU_WHEEL_TAGS) -c constraints.txt \
+		-r benchmarks/gpu_wheels.txt -d $(GPU_WHEELS)
+	@wheels=$$(du -cb $(GPU_WHEELS)/*.whl | tail -1 | cut -f1); tree=$$(git ls-files -z | xargs -0 du -cb | tail -1 | cut -f1); \
+	total=$$((wheels + tree)); limit=$$((64 * 1024 * 1024)); \
+	echo "$(GPU_WHEELS): $$(ls $(GPU_WHEELS)/*.whl | wc -l) wheels, $$((wheels / 1024)) KiB; working tree $$((tree / 1024)) KiB;" \
+		"together $$((total / 1024)) KiB of the $$((limit / 1024)) KiB that travel"; \
+	if [ $$total -le $$limit ]; then echo "fits: carry $(GPU_WHEELS) ($$(((limit - total) / 1024)) KiB to spare)"; \
+	else echo "does not fit: $$(((total - limit) / 1024)) KiB over; trim benchmarks/gpu_wheels.txt"; exit 1; fi
 
 # Everything; test-fast leaves out the tests marked slow (real training runs). TEST_WORKERS pytest-xdist workers,
 # one per core, tests sharing a module fixture in one worker (conftest.py); TEST_WORKERS=0 runs serially.

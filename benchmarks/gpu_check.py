@@ -8,7 +8,8 @@
 2. DrQ, DrQDSR "paper" and "reference" training steps at ``--batch-size`` (bf16 autocast on CUDA), median and
    min-max of interleaved rounds after a warm-up, synchronising the device around each round;
 3. a DrQDSR "paper" training run on DistractingDMC (rendering on the CPU side, the networks on the device) for
-   ``--smoke-seconds``, reporting agent steps and gradient steps per second.
+   ``--smoke-seconds``, reporting agent steps and gradient steps per second (``--smoke-seconds 0`` leaves it out:
+   it needs the envs extra, which ``benchmarks/gpu_check.sh`` cannot install on a machine without a registry).
 
 Everything is written to ``--out`` (JSON) and printed as a Markdown summary. ``benchmarks/gpu_check.sh`` wraps it
 with a hard time limit.
@@ -154,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--batch-size", type=int, default=256)
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--steps", type=int, default=3, help="gradient steps per variant and round")
-    parser.add_argument("--smoke-seconds", type=float, default=120.0)
+    parser.add_argument("--smoke-seconds", type=float, default=120.0, help="0: no DMC smoke run")
     parser.add_argument("--tests-timeout", type=float, default=180.0)
     parser.add_argument("--quick", action="store_true", help="tiny sizes and no test subset: checks the code path")
     args = parser.parse_args(argv)
@@ -168,7 +169,9 @@ def main(argv: list[str] | None = None) -> int:
     if not args.quick:
         report["tests"] = run_device_tests(args.tests_timeout)
     report["step_timings"] = time_steps(device, args.batch_size, args.rounds, args.steps)
-    report["smoke_run"] = smoke_run(device, args.smoke_seconds, min(args.batch_size, 256), 84 if not args.quick else 48)
+    if args.smoke_seconds > 0:
+        size = 84 if not args.quick else 48
+        report["smoke_run"] = smoke_run(device, args.smoke_seconds, min(args.batch_size, 256), size)
     report["total_seconds"] = round(time.perf_counter() - start, 1)
     Path(args.out).write_text(json.dumps(report, indent=2))
 
@@ -179,9 +182,12 @@ def main(argv: list[str] | None = None) -> int:
     print("|---|---:|---:|---:|")
     for name, row in report["step_timings"].items():
         print(f"| {name} | {row['median_s']:.4f} | {row['min_s']:.4f}-{row['max_s']:.4f} | {row['steps_per_s']:.2f} |")
-    smoke = report["smoke_run"]
-    print(f"smoke run: {smoke['agent_steps']} agent steps, {smoke['gradient_steps']} updates in {smoke['seconds']} s "
-          f"({smoke['agent_steps_per_s']:.1f} agent steps/s); total {report['total_seconds']} s; wrote {args.out}")  # fmt: skip
+    smoke = report.get("smoke_run")
+    if smoke is None:
+        print(f"smoke run: left out (--smoke-seconds 0); total {report['total_seconds']} s; wrote {args.out}")
+    else:
+        print(f"smoke run: {smoke['agent_steps']} agent steps, {smoke['gradient_steps']} updates in {smoke['seconds']} s "
+              f"({smoke['agent_steps_per_s']:.1f} agent steps/s); total {report['total_seconds']} s; wrote {args.out}")  # fmt: skip
     tests_ok = report.get("tests", {"returncode": 0})["returncode"] == 0
     return 0 if tests_ok else 1
 
