@@ -58,7 +58,9 @@ def test_committed_report_is_what_make_report_docs_makes_from_the_committed_resu
             f"docs/results/{grid}/report.md is not what results/{grid} gives now: run `make report-docs GRID={grid}`"
         )
         return  # the report names its input as the Makefile gives it: results/<grid>
-    made = report.write_report([f"results/{grid}"], tmp_path)
+    from sb3_dsr.experiments.grids import report_inputs
+
+    made = report.write_report(report_inputs(grid), tmp_path)
     committed = ROOT / "docs" / "results" / grid
     assert made.read_text() == (committed / "report.md").read_text(), (
         f"docs/results/{grid}/report.md is not what results/{grid} gives now: run `make report-docs GRID={grid}`"

@@ -34,6 +34,8 @@ from typing import Any
 
 __all__ = [
     "ALGOS",
+    "REPORT_REFERENCES",
+    "report_inputs",
     "DMCGB_ALGOS",
     "DMCGB_EVAL_ARGS",
     "DMCGB_EVAL_CONDITIONS",
@@ -230,6 +232,15 @@ def dmc_terms_grid() -> list[RunSpec]:
         )
         for seed in SEEDS
     ]
+
+
+#: Grids whose report compares their runs with another grid's (identical settings, named in their protocol).
+REPORT_REFERENCES: dict[str, tuple[str, ...]] = {"dmc_terms": ("update_order",)}
+
+
+def report_inputs(name: str, root: str = "results") -> list[str]:
+    """The results folders of grid ``name``'s report: its own, then those of its reference grids."""
+    return [f"{root}/{grid_name}" for grid_name in (name, *REPORT_REFERENCES.get(name, ()))]
 
 
 #: The DMControl Generalization Benchmark comparison (issue 26): the backbone, DMC-GB's strong baseline and DSR.
