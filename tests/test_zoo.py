@@ -13,7 +13,6 @@ import argparse
 import configparser
 import inspect
 import json
-import os
 import re
 import shlex
 import shutil
@@ -32,6 +31,7 @@ import envs
 from sb3_dsr import DrQ, DrQDSR, DSRConfig, SequenceReplayBuffer, zoo
 from sb3_dsr.zoo import hook
 from sb3_dsr.zoo.experiment import DSRExperimentManager, Launch
+from tests.subprocesses import child_env, finish, start
 
 th.set_num_threads(1)
 ROOT = Path(__file__).resolve().parents[1]
@@ -49,27 +49,6 @@ HOOK_MISSING = (
     "The rl-zoo3 hook (sb3_dsr_zoo.pth) is not installed for {python}: after pip install -e . run "
     "python -m sb3_dsr.zoo install-hook (make install does), or pip install . (a wheel carries it)."
 )
-
-
-def child_env(**extra: str) -> dict[str, str]:
-    return {**os.environ, "OMP_NUM_THREADS": "1", "MUJOCO_GL": "egl", "PYOPENGL_PLATFORM": "egl", **extra}
-
-
-def start(module: str, *args: str, cwd: Path) -> subprocess.Popen:
-    return subprocess.Popen(
-        [sys.executable, "-m", module, *args],
-        cwd=cwd,
-        env=child_env(),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
-
-
-def finish(process: subprocess.Popen, timeout: float = 420) -> str:
-    output, _ = process.communicate(timeout=timeout)
-    assert process.returncode == 0, f"{' '.join(map(str, process.args))} failed:\n{output[-4000:]}"
-    return output
 
 
 def run_dir(root: Path, algo: str) -> Path:

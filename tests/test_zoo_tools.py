@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import inspect
 import math
-import os
 import pickle
 import subprocess
 import sys
@@ -25,6 +24,7 @@ import envs  # noqa: F401  (registers the IDs)
 from sb3_dsr import DSRConfig
 from sb3_dsr.zoo import ALGORITHMS
 from sb3_dsr.zoo.samplers import CONVERTERS, SAMPLERS, SEARCH_SPACE, SEQ_LEN_MAX, SPACES, search_context
+from tests.subprocesses import child_env, finish, start
 
 ENV_ID = "DistractingDMC-reacher-easy-v0"
 EPISODE_STEPS = 1000 // 8
@@ -33,22 +33,8 @@ TINY_ENV = ["--env-kwargs", "action_repeat:8", "size:48", "--eval-episodes", "1"
 TINY_NET = "policy_kwargs:dict(net_arch=[32, 32], features_dim=16)"
 
 
-def child_env() -> dict[str, str]:
-    return {**os.environ, "OMP_NUM_THREADS": "1", "MUJOCO_GL": "egl", "PYOPENGL_PLATFORM": "egl", "MPLBACKEND": "Agg"}
-
-
 def run(module: str, *args: str, cwd: Path, timeout: float = 300) -> str:
-    done = subprocess.run(
-        [sys.executable, "-m", module, *args],
-        cwd=cwd,
-        env=child_env(),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        timeout=timeout,
-    )
-    assert done.returncode == 0, f"python -m {module} {' '.join(args)} failed:\n{done.stdout[-4000:]}"
-    return done.stdout
+    return finish(start(module, *args, cwd=cwd, MPLBACKEND="Agg"), timeout=timeout)
 
 
 def params_of(algo: str) -> dict[str, object]:
@@ -143,7 +129,9 @@ def test_optimize_runs_two_trials_and_writes_rl_zoo3s_study_report(algo, tmp_pat
 
 # ------------------------------------------------------------------------------------------------ plots
 def test_rl_zoo3_plots_imports_in_a_fresh_interpreter():
-    done = subprocess.run([sys.executable, "-c", "import rl_zoo3.plots"], env=child_env(), capture_output=True)
+    done = subprocess.run(
+        [sys.executable, "-c", "import rl_zoo3.plots"], env=child_env(MPLBACKEND="Agg"), capture_output=True
+    )
     assert done.returncode == 0, done.stderr.decode()[-3000:]
 
 
