@@ -212,8 +212,9 @@ def state_histories(
     return np.stack(histories)[chosen], np.stack(states)[chosen]
 
 
-def _render_histories(env_kwargs: dict[str, Any], histories: np.ndarray, seed: tuple[int, ...]) -> np.ndarray:
-    """Each history drawn on its own background sequence of ``env_kwargs``'s backgrounds (N, C, H, W)."""
+def _render_histories(env_kwargs: dict[str, Any], histories: np.ndarray, seed: int | tuple[int, ...]) -> np.ndarray:
+    """Each history drawn on its own background sequence of ``env_kwargs``'s backgrounds, in row order from
+    ``numpy.random.default_rng(seed)``: (N, C, H, W)."""
     env = PixelPointMassEnv(**env_kwargs)
     rng = np.random.default_rng(seed)
     return np.stack(
@@ -259,14 +260,8 @@ def background_share(
     history (``(n, frame_stack, 2)``, e.g. the first rows of :func:`state_histories`) drawn on
     ``n_backgrounds`` independent background sequences of ``env_kwargs``; 0 = the latent ignores the
     background, 1 = it only sees it."""
-    env = PixelPointMassEnv(**env_kwargs)
-    rng = np.random.default_rng(seed)
-    observations = [
-        env.render_observation(history, env.background_sequence(env.frame_stack, rng))
-        for history in histories
-        for _ in range(n_backgrounds)
-    ]
-    z = encode(encoder, np.stack(observations)).reshape(len(histories), n_backgrounds, -1)
+    observations = _render_histories(env_kwargs, np.repeat(histories, n_backgrounds, axis=0), seed)
+    z = encode(encoder, observations).reshape(len(histories), n_backgrounds, -1)
     return background_variance_share(z)
 
 

@@ -35,6 +35,7 @@ from sb3_dsr.experiments import stats
 __all__ = [
     "MEASURES",
     "TOY_GRIDS",
+    "ablation_primaries",
     "ToyGrid",
     "jobs",
     "load_runs",
@@ -279,19 +280,28 @@ def condition_comparison(
     return out
 
 
+def ablation_primaries(grid: ToyGrid, runs: dict, condition: str) -> dict[str, dict[str, Any]]:
+    """Each ablation's primary comparison with the reference variant under ``condition`` (the ablations with at
+    least 2 seeds shared with it), Holm-corrected over those ablations (``p_holm``, ``verdict_holm``)."""
+    if grid.reference is None:
+        raise ValueError(f"grid {grid.name!r} has no reference variant: ablations are compared with none")
+    primaries: dict[str, dict[str, Any]] = {}
+    for ablation in (v for v in grid.variants if v not in (grid.baseline, grid.reference)):
+        comparison = condition_comparison(grid, runs, condition, ablation, grid.reference)
+        if comparison is not None:
+            primaries[ablation] = comparison["measures"][PRIMARY[0]]
+    _with_holm(list(primaries.values()), [PRIMARY[2]] * len(primaries))
+    return primaries
+
+
 def passing_ablations(grid: ToyGrid, runs: dict, conditions: Sequence[str] = ("B2", "B3")) -> list[str]:
     """The ablations whose primary measure beats the reference variant's (Holm over the ablations, per
     condition, adjusted p < 0.05 and lower error) in at least one of ``conditions``: the rule that decides
     whether an ablation is tested on DistractingDMC (results/toy_terms/PROTOCOL.md)."""
-    if grid.reference is None:
-        raise ValueError(f"grid {grid.name!r} has no reference variant: ablations are compared with none")
-    ablations = [v for v in grid.variants if v not in (grid.baseline, grid.reference)]
     passing: list[str] = []
     for condition in conditions:
-        comparisons = [condition_comparison(grid, runs, condition, a, grid.reference) for a in ablations]
-        present = [(a, c["measures"][PRIMARY[0]]) for a, c in zip(ablations, comparisons, strict=True) if c]
-        _with_holm([c for _, c in present], [PRIMARY[2]] * len(present))
-        passing += [a for a, c in present if c["verdict_holm"] == "better" and a not in passing]
+        primaries = ablation_primaries(grid, runs, condition)
+        passing += [a for a, c in primaries.items() if c["verdict_holm"] == "better" and a not in passing]
     return passing
 
 
@@ -385,23 +395,18 @@ def report(grid: ToyGrid, root: Path = RESULTS_ROOT) -> str:
         if grid.reference is not None:
             pairs = [(v, grid.reference) for v in grid.variants if v not in (grid.baseline, grid.reference)] + pairs
         sentences = []
-        primary_family = []
         for variant, against in pairs:
             comparison = condition_comparison(grid, runs, condition, variant, against)
             if comparison is None:
                 continue
-            if against == grid.reference:
-                primary_family.append(comparison["measures"][PRIMARY[0]])
             lines += [f"**{VARIANTS[variant][0]} minus {VARIANTS[against][0]}** (seeds {comparison['seeds']}):", ""]
             lines += _comparison_table(comparison)
             lines.append("")
             sentences.append(_sentence(VARIANTS[variant][0], VARIANTS[against][0], condition, comparison))
-        if primary_family:
-            _with_holm(primary_family, [PRIMARY[2]] * len(primary_family))
-            ablations = [v for v, a in pairs if a == grid.reference]
+        primaries = ablation_primaries(grid, runs, condition) if grid.reference is not None else {}
+        if primaries:
             adjusted = ", ".join(
-                f"{VARIANTS[v][0]} p = {c['p_holm']:.3f} ({c['verdict_holm']})"
-                for v, c in zip(ablations, primary_family, strict=False)
+                f"{VARIANTS[v][0]} p = {c['p_holm']:.3f} ({c['verdict_holm']})" for v, c in primaries.items()
             )
             lines += [f"Primary endpoint, Holm over the ablations against {grid.reference!r}: {adjusted}.", ""]
         lines += [*sentences, ""]
