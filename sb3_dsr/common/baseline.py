@@ -14,10 +14,8 @@ from typing import Any, ClassVar
 
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.buffers import ReplayBuffer
-from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, Schedule
+from stable_baselines3.common.type_aliases import GymEnv
 from stable_baselines3.common.utils import polyak_update
 
 from sb3_dsr.augmentations import center_crop, crop_shape
@@ -66,25 +64,6 @@ class BaselineDrQ(DrQ):
 
     :param policy: "CnnPolicy" (:class:`~sb3_dsr.drq.policies.DrQPolicy`).
     :param env: the environment (stacked uint8 frames, channel-first) or its Gymnasium ID.
-    :param learning_rate: Adam learning rate of actor and critic (with encoder).
-    :param buffer_size: replay capacity in transitions.
-    :param learning_starts: random-action steps before learning.
-    :param batch_size: minibatch size.
-    :param tau: EMA rate of the target Q heads.
-    :param gamma: discount factor.
-    :param train_freq: update the model every ``train_freq`` steps.
-    :param gradient_steps: gradient steps per rollout (-1: as many as environment steps).
-    :param action_noise: optional action noise.
-    :param replay_buffer_class: defaults to :class:`~sb3_dsr.buffers.SequenceReplayBuffer`.
-    :param replay_buffer_kwargs: keyword arguments of the replay buffer.
-    :param ent_coef: entropy coefficient; "auto_0.1" learns it from the initial temperature 0.1.
-    :param target_update_interval: gradient steps between target updates.
-    :param actor_update_interval: gradient steps between actor and temperature updates.
-    :param target_entropy: target entropy of the temperature loss ("auto": -dim(A)).
-    :param n_target_augs: augmented copies of the next observation averaged in the critic target.
-    :param n_q_augs: augmented copies of the observation in the critic loss.
-    :param augmentation_pad: random-shift padding in pixels (``augmentation="shift"``; 0 disables it).
-    :param ent_coef_betas: Adam betas of the temperature optimiser.
     :param encoder_tau: EMA rate of the target encoder (CURL's key encoder); None uses ``tau`` for the whole
         target critic, as DrQ does.
     :param ent_coef_lr: learning rate of the temperature; None follows ``learning_rate`` (and its schedule),
@@ -93,21 +72,20 @@ class BaselineDrQ(DrQ):
         rendered) or "crop" (the references' random ``crop_size`` window of frames rendered larger, e.g.
         DistractingDMC ``size=100``; the policy then acts on the centre window, :class:`CenterCropEncoder`).
     :param crop_size: the window of ``augmentation="crop"``, one side or (height, width).
-    :param optimize_memory_usage: SAC's argument, accepted at its default (see :class:`~sb3_dsr.drq.drq.DrQ`).
-    :param n_steps: SAC's n-step returns: only 1.
-    :param use_sde: SAC's gSDE switch: only False.
-    :param sde_sample_freq: a gSDE option: only -1.
-    :param use_sde_at_warmup: a gSDE option: only False.
-    :param stats_window_size: window for the rollout statistics.
-    :param tensorboard_log: TensorBoard log directory.
-    :param policy_kwargs: policy arguments (see :class:`~sb3_dsr.drq.drq.DrQ`).
-    :param verbose: verbosity level.
-    :param seed: random seed.
-    :param device: "auto", "cpu" or "cuda".
     :param _init_setup_model: build the networks at construction.
+    :param kwargs: DrQ's arguments (:class:`~sb3_dsr.drq.drq.DrQ`), at the references' values where they
+        differ from DrQ's (:attr:`reference_defaults`).
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"CnnPolicy": CnnPolicy, "DrQPolicy": DrQPolicy}
+    #: DrQ's arguments at the references' values (CURL's, PAD's and DMC-GB's code), where they differ from DrQ's:
+    #: learning rate 1e-3, minibatch 128, one augmented copy of the observation and of the next one (K = M = 1).
+    reference_defaults: ClassVar[dict[str, Any]] = {
+        "learning_rate": 1e-3,
+        "batch_size": 128,
+        "n_target_augs": 1,
+        "n_q_augs": 1,
+    }
     #: Policy arguments in which the references differ from DrQ's defaults (the user's policy_kwargs win).
     default_policy_kwargs: ClassVar[dict[str, Any]] = {}
 
@@ -115,77 +93,15 @@ class BaselineDrQ(DrQ):
         self,
         policy: str | type[DrQPolicy],
         env: GymEnv | str,
-        learning_rate: float | Schedule = 1e-3,
-        buffer_size: int = 100_000,
-        learning_starts: int = 1000,
-        batch_size: int = 128,
-        tau: float = 0.01,
-        gamma: float = 0.99,
-        train_freq: int | tuple[int, str] = 1,
-        gradient_steps: int = 1,
-        action_noise: ActionNoise | None = None,
-        replay_buffer_class: type[ReplayBuffer] | None = None,
-        replay_buffer_kwargs: dict[str, Any] | None = None,
-        ent_coef: str | float = "auto_0.1",
-        target_update_interval: int = 2,
-        actor_update_interval: int = 2,
-        target_entropy: str | float = "auto",
-        n_target_augs: int = 1,
-        n_q_augs: int = 1,
-        augmentation_pad: int = 4,
-        ent_coef_betas: tuple[float, float] = (0.5, 0.999),
+        *,
         encoder_tau: float | None = 0.05,
         ent_coef_lr: float | None = 1e-4,
         augmentation: str = "shift",
         crop_size: int | tuple[int, int] = 84,
-        optimize_memory_usage: bool = False,
-        n_steps: int = 1,
-        use_sde: bool = False,
-        sde_sample_freq: int = -1,
-        use_sde_at_warmup: bool = False,
-        stats_window_size: int = 100,
-        tensorboard_log: str | None = None,
-        policy_kwargs: dict[str, Any] | None = None,
-        verbose: int = 0,
-        seed: int | None = None,
-        device: th.device | str = "auto",
         _init_setup_model: bool = True,
+        **kwargs: Any,
     ) -> None:
-        super().__init__(
-            policy,
-            env,
-            learning_rate=learning_rate,
-            buffer_size=buffer_size,
-            learning_starts=learning_starts,
-            batch_size=batch_size,
-            tau=tau,
-            gamma=gamma,
-            train_freq=train_freq,
-            gradient_steps=gradient_steps,
-            action_noise=action_noise,
-            replay_buffer_class=replay_buffer_class,
-            replay_buffer_kwargs=replay_buffer_kwargs,
-            ent_coef=ent_coef,
-            target_update_interval=target_update_interval,
-            actor_update_interval=actor_update_interval,
-            target_entropy=target_entropy,
-            n_target_augs=n_target_augs,
-            n_q_augs=n_q_augs,
-            augmentation_pad=augmentation_pad,
-            ent_coef_betas=ent_coef_betas,
-            optimize_memory_usage=optimize_memory_usage,
-            n_steps=n_steps,
-            use_sde=use_sde,
-            sde_sample_freq=sde_sample_freq,
-            use_sde_at_warmup=use_sde_at_warmup,
-            stats_window_size=stats_window_size,
-            tensorboard_log=tensorboard_log,
-            policy_kwargs=policy_kwargs,
-            verbose=verbose,
-            seed=seed,
-            device=device,
-            _init_setup_model=False,
-        )
+        super().__init__(policy, env, **{**self.reference_defaults, **kwargs}, _init_setup_model=False)
         name = type(self).__name__
         if augmentation not in AUGMENTATIONS:
             raise ValueError(f"{name}: unknown augmentation {augmentation!r}: choose one of {AUGMENTATIONS}")

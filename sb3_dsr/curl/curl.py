@@ -5,10 +5,8 @@ from __future__ import annotations
 from typing import Any, ClassVar
 
 import torch as th
-from stable_baselines3.common.buffers import ReplayBuffer
-from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, Schedule
+from stable_baselines3.common.type_aliases import GymEnv
 
 from sb3_dsr.common.baseline import BaselineDrQ
 from sb3_dsr.common.checks import TrainStats
@@ -41,51 +39,20 @@ class CURL(BaselineDrQ):
 
     :param policy: "CnnPolicy" (:class:`~sb3_dsr.drq.policies.DrQPolicy`).
     :param env: the environment (stacked uint8 frames, channel-first) or its Gymnasium ID.
-    :param learning_rate: Adam learning rate of actor and critic (with encoder) (CURL: 1e-3; 2e-4 on cheetah-run).
-    :param buffer_size: replay capacity in transitions (CURL: 100,000).
-    :param learning_starts: random-action steps before learning (CURL: 1000).
-    :param batch_size: minibatch size, also the number of keys each query is contrasted with (CURL's run
-        script and README: 128).
-    :param tau: EMA rate of the target Q heads (CURL: 0.01).
-    :param gamma: discount factor (CURL: 0.99).
-    :param train_freq: update the model every ``train_freq`` steps.
-    :param gradient_steps: gradient steps per rollout (-1: as many as environment steps).
-    :param action_noise: optional action noise (SAC does not need it).
-    :param replay_buffer_class: defaults to :class:`~sb3_dsr.buffers.SequenceReplayBuffer` (each frame stored once).
-    :param replay_buffer_kwargs: keyword arguments of the replay buffer.
-    :param ent_coef: entropy coefficient; "auto_0.1" learns it from the initial temperature 0.1 (CURL).
-    :param target_update_interval: gradient steps between target updates (CURL: 2).
-    :param actor_update_interval: gradient steps between actor and temperature updates (CURL: 2).
-    :param target_entropy: target entropy of the temperature loss ("auto": -dim(A), CURL's).
-    :param n_target_augs: augmented copies of the next observation in the critic target (CURL: 1).
-    :param n_q_augs: augmented copies of the observation in the critic loss (CURL: 1); the first is the anchor.
-    :param augmentation_pad: random-shift padding in pixels with ``augmentation="shift"``.
-    :param ent_coef_betas: Adam betas of the temperature optimiser (CURL: (0.5, 0.999)).
-    :param encoder_tau: EMA rate of the key (target) encoder (CURL: 0.05); None uses ``tau``.
-    :param ent_coef_lr: learning rate of the temperature (CURL: 1e-4); None follows ``learning_rate``.
-    :param augmentation: "shift" (default: DrQ's random shift of the 84x84 frames, the augmentation of every
-        algorithm of this package) or "crop" (CURL's random ``crop_size`` window of frames rendered larger,
-        100x100 in CURL; the policy acts on the centre window).
-    :param crop_size: the window of ``augmentation="crop"`` (CURL: 84).
     :param contrastive_update_interval: gradient steps between contrastive updates (CURL's cpc_update_freq: 1).
     :param contrastive_lr: Adam learning rate of ``W`` and of the encoder in the contrastive update (CURL's
         encoder_lr: 1e-3); fixed, not scheduled.
     :param contrastive_encoder_steps: how many Adam optimisers step the encoder on the contrastive gradient:
         2 as in CURL's code (its ``cpc_optimizer`` holds ``W`` and the encoder, its ``encoder_optimizer`` the
         encoder again, and both step after one backward), 1 for a single optimiser over ``W`` and the encoder.
-    :param optimize_memory_usage: SAC's argument, accepted at its default (see :class:`~sb3_dsr.drq.drq.DrQ`).
-    :param n_steps: SAC's n-step returns: only 1.
-    :param use_sde: SAC's gSDE switch: only False.
-    :param sde_sample_freq: a gSDE option: only -1.
-    :param use_sde_at_warmup: a gSDE option: only False.
-    :param stats_window_size: window for the rollout statistics.
-    :param tensorboard_log: TensorBoard log directory.
-    :param policy_kwargs: policy arguments (see :class:`~sb3_dsr.drq.drq.DrQ`); CURL's defaults here:
-        ``log_std_bounds=(-10, 2)``, ``features_dim=50``, ``net_arch=[1024, 1024]``.
-    :param verbose: verbosity level.
-    :param seed: random seed.
-    :param device: "auto", "cpu" or "cuda".
     :param _init_setup_model: build the networks at construction.
+    :param kwargs: the backbone's arguments (:class:`~sb3_dsr.common.baseline.BaselineDrQ` and
+        :class:`~sb3_dsr.drq.drq.DrQ`), at CURL's values (docs/baselines.md): ``learning_rate`` 1e-3 (CURL: 2e-4
+        on cheetah-run), ``batch_size`` 128 (also the number of keys each query is contrasted with), one augmented
+        copy of the observation (the anchor) and of the next one, ``encoder_tau`` 0.05 (the key encoder's),
+        ``ent_coef_lr`` 1e-4, ``augmentation`` "shift" (the augmentation of every algorithm of this package;
+        "crop" is CURL's random 84x84 window of 100x100 renders), ``policy_kwargs`` ``log_std_bounds=(-10, 2)``,
+        ``features_dim=50``, ``net_arch=[1024, 1024]``.
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"CnnPolicy": CnnPolicy, "DrQPolicy": DrQPolicy}
@@ -98,84 +65,14 @@ class CURL(BaselineDrQ):
         self,
         policy: str | type[DrQPolicy],
         env: GymEnv | str,
-        learning_rate: float | Schedule = 1e-3,
-        buffer_size: int = 100_000,
-        learning_starts: int = 1000,
-        batch_size: int = 128,
-        tau: float = 0.01,
-        gamma: float = 0.99,
-        train_freq: int | tuple[int, str] = 1,
-        gradient_steps: int = 1,
-        action_noise: ActionNoise | None = None,
-        replay_buffer_class: type[ReplayBuffer] | None = None,
-        replay_buffer_kwargs: dict[str, Any] | None = None,
-        ent_coef: str | float = "auto_0.1",
-        target_update_interval: int = 2,
-        actor_update_interval: int = 2,
-        target_entropy: str | float = "auto",
-        n_target_augs: int = 1,
-        n_q_augs: int = 1,
-        augmentation_pad: int = 4,
-        ent_coef_betas: tuple[float, float] = (0.5, 0.999),
-        encoder_tau: float | None = 0.05,
-        ent_coef_lr: float | None = 1e-4,
-        augmentation: str = "shift",
-        crop_size: int | tuple[int, int] = 84,
+        *,
         contrastive_update_interval: int = 1,
         contrastive_lr: float = 1e-3,
         contrastive_encoder_steps: int = 2,
-        optimize_memory_usage: bool = False,
-        n_steps: int = 1,
-        use_sde: bool = False,
-        sde_sample_freq: int = -1,
-        use_sde_at_warmup: bool = False,
-        stats_window_size: int = 100,
-        tensorboard_log: str | None = None,
-        policy_kwargs: dict[str, Any] | None = None,
-        verbose: int = 0,
-        seed: int | None = None,
-        device: th.device | str = "auto",
         _init_setup_model: bool = True,
+        **kwargs: Any,
     ) -> None:
-        super().__init__(
-            policy,
-            env,
-            learning_rate=learning_rate,
-            buffer_size=buffer_size,
-            learning_starts=learning_starts,
-            batch_size=batch_size,
-            tau=tau,
-            gamma=gamma,
-            train_freq=train_freq,
-            gradient_steps=gradient_steps,
-            action_noise=action_noise,
-            replay_buffer_class=replay_buffer_class,
-            replay_buffer_kwargs=replay_buffer_kwargs,
-            ent_coef=ent_coef,
-            target_update_interval=target_update_interval,
-            actor_update_interval=actor_update_interval,
-            target_entropy=target_entropy,
-            n_target_augs=n_target_augs,
-            n_q_augs=n_q_augs,
-            augmentation_pad=augmentation_pad,
-            ent_coef_betas=ent_coef_betas,
-            encoder_tau=encoder_tau,
-            ent_coef_lr=ent_coef_lr,
-            augmentation=augmentation,
-            crop_size=crop_size,
-            optimize_memory_usage=optimize_memory_usage,
-            n_steps=n_steps,
-            use_sde=use_sde,
-            sde_sample_freq=sde_sample_freq,
-            use_sde_at_warmup=use_sde_at_warmup,
-            stats_window_size=stats_window_size,
-            tensorboard_log=tensorboard_log,
-            policy_kwargs=policy_kwargs,
-            verbose=verbose,
-            seed=seed,
-            device=device,
-            _init_setup_model=False,
-        )
+        super().__init__(policy, env, **kwargs, _init_setup_model=False)
         if contrastive_update_interval < 1:
             raise ValueError(f"CURL: contrastive_update_interval must be >= 1, got {contrastive_update_interval}")
         if contrastive_encoder_steps not in (1, 2):

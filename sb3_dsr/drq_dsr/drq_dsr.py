@@ -8,10 +8,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 import torch as th
-from stable_baselines3.common.buffers import ReplayBuffer
-from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, Schedule
+from stable_baselines3.common.type_aliases import GymEnv
 from stable_baselines3.common.utils import polyak_update
 
 from sb3_dsr.augmentations import random_shifts, shifted_copies
@@ -54,42 +52,14 @@ class DrQDSR(DrQ):
 
     :param policy: "CnnPolicy" (:class:`~sb3_dsr.drq.policies.DrQPolicy`).
     :param env: the environment (stacked uint8 frames, channel-first) or its Gymnasium ID.
-    :param learning_rate: Adam learning rate of actor, critic (with encoder), temperature and, unless
-        ``dsr_kwargs`` sets ``lr``, of the DSR heads (Table A1: 5e-4).
-    :param buffer_size: replay capacity in transitions (Table A1: 100,000).
-    :param learning_starts: random-action steps before learning (DrQ: 1000).
-    :param batch_size: minibatch size (Table A1: 256), for the critic and the DSR loss alike.
-    :param tau: EMA rate of the target critic, encoder included (DrQ: 0.01).
-    :param gamma: discount factor.
-    :param train_freq: update the model every ``train_freq`` steps.
-    :param gradient_steps: gradient steps per rollout (-1: as many as environment steps).
-    :param action_noise: optional action noise (SAC does not need it).
-    :param replay_buffer_class: :class:`~sb3_dsr.buffers.SequenceReplayBuffer` (default) or a subclass: DSR
-        needs windows of consecutive transitions.
-    :param replay_buffer_kwargs: keyword arguments of the replay buffer.
-    :param ent_coef: entropy coefficient; "auto_0.1" learns it from the initial temperature 0.1 (Table A1).
-    :param target_update_interval: gradient steps between target updates (DrQ: 2).
-    :param actor_update_interval: gradient steps between actor and temperature updates (DrQ: 2).
-    :param target_entropy: target entropy of the temperature loss ("auto": -dim(A)).
-    :param n_target_augs: K, augmented copies of the next observation averaged in the critic target.
-    :param n_q_augs: M, augmented copies of the observation in the critic loss.
-    :param augmentation_pad: random-shift padding in pixels (0 disables the augmentation).
-    :param ent_coef_betas: Adam betas of the temperature optimiser (DrQ: beta1 = 0.5).
     :param dsr_kwargs: the DSR options: None (the "paper" preset), a preset name ("paper" | "reference"),
         a :class:`~sb3_dsr.drq_dsr.config.DSRConfig`, or a dict of fields with an optional ``"preset"`` key,
         e.g. ``{"preset": "reference", "use_forward": False}``. See docs/algorithms.md.
-    :param optimize_memory_usage: SAC's argument, accepted at its default (see :class:`~sb3_dsr.drq.drq.DrQ`).
-    :param n_steps: SAC's n-step returns: only 1.
-    :param use_sde: SAC's gSDE switch: only False.
-    :param sde_sample_freq: a gSDE option: only -1.
-    :param use_sde_at_warmup: a gSDE option: only False.
-    :param stats_window_size: window for the rollout statistics.
-    :param tensorboard_log: TensorBoard log directory.
-    :param policy_kwargs: policy arguments (see :class:`~sb3_dsr.drq.drq.DrQ`).
-    :param verbose: verbosity level.
-    :param seed: random seed.
-    :param device: "auto", "cpu" or "cuda".
     :param _init_setup_model: build the networks at construction.
+    :param kwargs: DrQ's arguments (:class:`~sb3_dsr.drq.drq.DrQ`), its defaults Table A1's. Two read
+        differently here: ``learning_rate`` also sets the DSR heads' unless ``dsr_kwargs`` sets ``lr``, and
+        ``batch_size`` is the critic's minibatch and the DSR loss's alike; ``replay_buffer_class`` must be a
+        :class:`~sb3_dsr.buffers.SequenceReplayBuffer` (DSR needs windows of consecutive transitions).
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"CnnPolicy": CnnPolicy, "DrQPolicy": DrQPolicy}
@@ -101,74 +71,12 @@ class DrQDSR(DrQ):
         self,
         policy: str | type[DrQPolicy],
         env: GymEnv | str,
-        learning_rate: float | Schedule = 5e-4,
-        buffer_size: int = 100_000,
-        learning_starts: int = 1000,
-        batch_size: int = 256,
-        tau: float = 0.01,
-        gamma: float = 0.99,
-        train_freq: int | tuple[int, str] = 1,
-        gradient_steps: int = 1,
-        action_noise: ActionNoise | None = None,
-        replay_buffer_class: type[ReplayBuffer] | None = None,
-        replay_buffer_kwargs: dict[str, Any] | None = None,
-        ent_coef: str | float = "auto_0.1",
-        target_update_interval: int = 2,
-        actor_update_interval: int = 2,
-        target_entropy: str | float = "auto",
-        n_target_augs: int = 2,
-        n_q_augs: int = 2,
-        augmentation_pad: int = 4,
-        ent_coef_betas: tuple[float, float] = (0.5, 0.999),
+        *,
         dsr_kwargs: DSRConfig | dict[str, Any] | str | None = None,
-        optimize_memory_usage: bool = False,
-        n_steps: int = 1,
-        use_sde: bool = False,
-        sde_sample_freq: int = -1,
-        use_sde_at_warmup: bool = False,
-        stats_window_size: int = 100,
-        tensorboard_log: str | None = None,
-        policy_kwargs: dict[str, Any] | None = None,
-        verbose: int = 0,
-        seed: int | None = None,
-        device: th.device | str = "auto",
         _init_setup_model: bool = True,
+        **kwargs: Any,
     ) -> None:
-        super().__init__(
-            policy,
-            env,
-            learning_rate=learning_rate,
-            buffer_size=buffer_size,
-            learning_starts=learning_starts,
-            batch_size=batch_size,
-            tau=tau,
-            gamma=gamma,
-            train_freq=train_freq,
-            gradient_steps=gradient_steps,
-            action_noise=action_noise,
-            replay_buffer_class=replay_buffer_class,
-            replay_buffer_kwargs=replay_buffer_kwargs,
-            ent_coef=ent_coef,
-            target_update_interval=target_update_interval,
-            actor_update_interval=actor_update_interval,
-            target_entropy=target_entropy,
-            n_target_augs=n_target_augs,
-            n_q_augs=n_q_augs,
-            augmentation_pad=augmentation_pad,
-            ent_coef_betas=ent_coef_betas,
-            optimize_memory_usage=optimize_memory_usage,
-            n_steps=n_steps,
-            use_sde=use_sde,
-            sde_sample_freq=sde_sample_freq,
-            use_sde_at_warmup=use_sde_at_warmup,
-            stats_window_size=stats_window_size,
-            tensorboard_log=tensorboard_log,
-            policy_kwargs=policy_kwargs,
-            verbose=verbose,
-            seed=seed,
-            device=device,
-            _init_setup_model=False,
-        )
+        super().__init__(policy, env, **kwargs, _init_setup_model=False)
         self.dsr_config = DSRConfig.coerce(dsr_kwargs)
         self._apply_encoder_tanh()
         self._actor_updates = 0  # actor updates so far: before the first, the policy has not moved (eq. 17)

@@ -6,10 +6,8 @@ from __future__ import annotations
 from typing import Any, ClassVar
 
 import torch as th
-from stable_baselines3.common.buffers import ReplayBuffer
-from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, Schedule
+from stable_baselines3.common.type_aliases import GymEnv
 
 from sb3_dsr.common.baseline import BaselineDrQ
 from sb3_dsr.common.checks import TrainStats
@@ -44,33 +42,6 @@ class SVEA(BaselineDrQ):
 
     :param policy: "CnnPolicy" (:class:`~sb3_dsr.drq.policies.DrQPolicy`).
     :param env: the environment (stacked uint8 RGB frames, channel-first) or its Gymnasium ID.
-    :param learning_rate: Adam learning rate of actor and critic (with encoder) (DMC-GB: 1e-3).
-    :param buffer_size: replay capacity in transitions (DMC-GB: its training steps, 500,000; here 100,000, the
-        size every algorithm of this package's comparison uses).
-    :param learning_starts: random-action steps before learning (DMC-GB: 1000).
-    :param batch_size: minibatch size; the critic sees twice as many images (DMC-GB: 128).
-    :param tau: EMA rate of the target Q heads (DMC-GB: 0.01).
-    :param gamma: discount factor (DMC-GB: 0.99).
-    :param train_freq: update the model every ``train_freq`` steps.
-    :param gradient_steps: gradient steps per rollout (-1: as many as environment steps).
-    :param action_noise: optional action noise (SAC does not need it).
-    :param replay_buffer_class: defaults to :class:`~sb3_dsr.buffers.SequenceReplayBuffer` (each frame stored once).
-    :param replay_buffer_kwargs: keyword arguments of the replay buffer.
-    :param ent_coef: entropy coefficient; "auto_0.1" learns it from the initial temperature 0.1 (DMC-GB).
-    :param target_update_interval: gradient steps between target updates (DMC-GB: 2).
-    :param actor_update_interval: gradient steps between actor and temperature updates (DMC-GB: 2).
-    :param target_entropy: target entropy of the temperature loss ("auto": -dim(A), DMC-GB's).
-    :param n_target_augs: shifted copies of the next observation averaged in the target (DMC-GB: 1).
-    :param n_q_augs: shifted copies of the observation in the critic loss, each with its own strongly augmented
-        copy (DMC-GB: 1); the first feeds the actor.
-    :param augmentation_pad: random-shift padding in pixels (DMC-GB: 4) with ``augmentation="shift"``.
-    :param ent_coef_betas: Adam betas of the temperature optimiser (DMC-GB: (0.5, 0.999)).
-    :param encoder_tau: EMA rate of the target encoder (DMC-GB: 0.05); None uses ``tau``.
-    :param ent_coef_lr: learning rate of the temperature (DMC-GB: 1e-4); None follows ``learning_rate``.
-    :param augmentation: the weak augmentation: "shift" (DMC-GB's SVEA: DrQ's random shift of the 84x84 frames)
-        or "crop" (a random ``crop_size`` window of frames rendered larger); the strong one is applied to its
-        output.
-    :param crop_size: the window of ``augmentation="crop"``.
     :param svea_alpha: alpha, the weight of the shifted stream in the critic loss (DMC-GB: 0.5).
     :param svea_beta: beta, the weight of the strongly augmented stream (DMC-GB: 0.5).
     :param strong_augmentation: "conv" (default: a random 3x3 convolution per image, DMC-GB's SVEA; needs no
@@ -80,19 +51,14 @@ class SVEA(BaselineDrQ):
     :param strong_augmentation_kwargs: options of the named augmentation: for "overlay" ``alpha`` (0.5),
         ``split`` ("train"), ``davis_dir``, ``num_videos``, ``video_set``; for "conv" ``frame_channels`` (None:
         RGB frames when the channels are a multiple of 3, else all channels as one frame).
-    :param optimize_memory_usage: SAC's argument, accepted at its default (see :class:`~sb3_dsr.drq.drq.DrQ`).
-    :param n_steps: SAC's n-step returns: only 1.
-    :param use_sde: SAC's gSDE switch: only False.
-    :param sde_sample_freq: a gSDE option: only -1.
-    :param use_sde_at_warmup: a gSDE option: only False.
-    :param stats_window_size: window for the rollout statistics.
-    :param tensorboard_log: TensorBoard log directory.
-    :param policy_kwargs: policy arguments (see :class:`~sb3_dsr.drq.drq.DrQ`); DMC-GB's defaults here:
-        ``log_std_bounds=(-10, 2)``, ``features_dim=100``, ``net_arch=[1024, 1024]``.
-    :param verbose: verbosity level.
-    :param seed: random seed.
-    :param device: "auto", "cpu" or "cuda".
     :param _init_setup_model: build the networks at construction.
+    :param kwargs: the backbone's arguments (:class:`~sb3_dsr.common.baseline.BaselineDrQ` and
+        :class:`~sb3_dsr.drq.drq.DrQ`), at DMC-GB's SVEA values (docs/baselines.md): ``learning_rate`` 1e-3,
+        ``batch_size`` 128 (the critic sees twice as many images), one shifted copy of the observation (with its
+        strongly augmented copy; the first feeds the actor) and of the next one, ``encoder_tau`` 0.05,
+        ``ent_coef_lr`` 1e-4, ``buffer_size`` 100,000 (DMC-GB's is its training steps, 500,000), the weak
+        ``augmentation`` "shift" (the strong one is applied to its output), ``policy_kwargs``
+        ``log_std_bounds=(-10, 2)``, ``features_dim=100``, ``net_arch=[1024, 1024]``.
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"CnnPolicy": CnnPolicy, "DrQPolicy": DrQPolicy}
@@ -102,85 +68,15 @@ class SVEA(BaselineDrQ):
         self,
         policy: str | type[DrQPolicy],
         env: GymEnv | str,
-        learning_rate: float | Schedule = 1e-3,
-        buffer_size: int = 100_000,
-        learning_starts: int = 1000,
-        batch_size: int = 128,
-        tau: float = 0.01,
-        gamma: float = 0.99,
-        train_freq: int | tuple[int, str] = 1,
-        gradient_steps: int = 1,
-        action_noise: ActionNoise | None = None,
-        replay_buffer_class: type[ReplayBuffer] | None = None,
-        replay_buffer_kwargs: dict[str, Any] | None = None,
-        ent_coef: str | float = "auto_0.1",
-        target_update_interval: int = 2,
-        actor_update_interval: int = 2,
-        target_entropy: str | float = "auto",
-        n_target_augs: int = 1,
-        n_q_augs: int = 1,
-        augmentation_pad: int = 4,
-        ent_coef_betas: tuple[float, float] = (0.5, 0.999),
-        encoder_tau: float | None = 0.05,
-        ent_coef_lr: float | None = 1e-4,
-        augmentation: str = "shift",
-        crop_size: int | tuple[int, int] = 84,
+        *,
         svea_alpha: float = 0.5,
         svea_beta: float = 0.5,
         strong_augmentation: str | StrongAugmentation = "conv",
         strong_augmentation_kwargs: dict[str, Any] | None = None,
-        optimize_memory_usage: bool = False,
-        n_steps: int = 1,
-        use_sde: bool = False,
-        sde_sample_freq: int = -1,
-        use_sde_at_warmup: bool = False,
-        stats_window_size: int = 100,
-        tensorboard_log: str | None = None,
-        policy_kwargs: dict[str, Any] | None = None,
-        verbose: int = 0,
-        seed: int | None = None,
-        device: th.device | str = "auto",
         _init_setup_model: bool = True,
+        **kwargs: Any,
     ) -> None:
-        super().__init__(
-            policy,
-            env,
-            learning_rate=learning_rate,
-            buffer_size=buffer_size,
-            learning_starts=learning_starts,
-            batch_size=batch_size,
-            tau=tau,
-            gamma=gamma,
-            train_freq=train_freq,
-            gradient_steps=gradient_steps,
-            action_noise=action_noise,
-            replay_buffer_class=replay_buffer_class,
-            replay_buffer_kwargs=replay_buffer_kwargs,
-            ent_coef=ent_coef,
-            target_update_interval=target_update_interval,
-            actor_update_interval=actor_update_interval,
-            target_entropy=target_entropy,
-            n_target_augs=n_target_augs,
-            n_q_augs=n_q_augs,
-            augmentation_pad=augmentation_pad,
-            ent_coef_betas=ent_coef_betas,
-            encoder_tau=encoder_tau,
-            ent_coef_lr=ent_coef_lr,
-            augmentation=augmentation,
-            crop_size=crop_size,
-            optimize_memory_usage=optimize_memory_usage,
-            n_steps=n_steps,
-            use_sde=use_sde,
-            sde_sample_freq=sde_sample_freq,
-            use_sde_at_warmup=use_sde_at_warmup,
-            stats_window_size=stats_window_size,
-            tensorboard_log=tensorboard_log,
-            policy_kwargs=policy_kwargs,
-            verbose=verbose,
-            seed=seed,
-            device=device,
-            _init_setup_model=False,
-        )
+        super().__init__(policy, env, **kwargs, _init_setup_model=False)
         if svea_alpha < 0 or svea_beta < 0 or svea_alpha + svea_beta == 0:
             raise ValueError(
                 f"SVEA: svea_alpha and svea_beta must be >= 0 and not both 0, got {svea_alpha} and {svea_beta} "
