@@ -53,7 +53,7 @@ test: $(STAMP)
 test-fast: $(STAMP)
 	$(PYTHON) -m pytest -q $(PYTEST_PARALLEL) --durations=10 -m "not slow" tests
 
-# The library's tests alone (conftest.py TEST_LAYERS), less the slow ones, in LIB_VENV: only the core install
+# The library's tests alone (tests/library), less the slow ones, in LIB_VENV: only the core install
 # (pip install -e ., no extra) and the test runner, so that they show the library needs no extra's package.
 LIB_VENV ?= .venv-lib
 LIB_STAMP = $(LIB_VENV)/.installed-stamp
@@ -63,7 +63,7 @@ $(LIB_STAMP): setup.cfg setup.py constraints.txt
 	touch $(LIB_STAMP)
 
 test-lib: $(LIB_STAMP)
-	$(LIB_VENV)/bin/python -m pytest -q $(PYTEST_PARALLEL) --durations=5 --layer library -m "not slow" tests
+	$(LIB_VENV)/bin/python -m pytest -q $(PYTEST_PARALLEL) --durations=5 -m "not slow" tests/library
 
 # The rl-zoo3 and runner tests (train, enjoy, record_video, resume, -optimize, plots) again under the oldest
 # rl-zoo3 that setup.cfg allows (the newest is what `make test` gets), less the evidence-step and Table 1 tests
@@ -75,8 +75,8 @@ ZOO_OLDEST_PATH = PYTHONPATH=$(CURDIR)/$(ZOO_OLDEST_DIR)$(if $(PYTHONPATH),:$(PY
 test-zoo-oldest: $(STAMP)
 	test -f $(ZOO_OLDEST_DIR)/rl_zoo3/__init__.py || $(PYTHON) -m pip install -q --no-deps --target $(ZOO_OLDEST_DIR) rl-zoo3==$(ZOO_OLDEST)
 	$(ZOO_OLDEST_PATH) $(PYTHON) -c "import importlib.metadata as m, rl_zoo3; assert m.version('rl-zoo3') == '$(ZOO_OLDEST)', m.version('rl-zoo3'); print('rl-zoo3', m.version('rl-zoo3'), 'from', rl_zoo3.__file__)"
-	$(ZOO_OLDEST_PATH) $(PYTHON) -m pytest -q $(PYTEST_PARALLEL) --durations=5 tests/test_zoo.py tests/test_zoo_tools.py \
-		tests/test_runner.py -k "not evidence_step and not table1"
+	$(ZOO_OLDEST_PATH) $(PYTHON) -m pytest -q $(PYTEST_PARALLEL) --durations=5 tests/zoo/test_zoo.py tests/zoo/test_zoo_tools.py \
+		tests/research/test_runner.py -k "not evidence_step and not table1"
 
 lint: $(STAMP)
 	$(PYTHON) -m ruff check sb3_dsr envs tests benchmarks
@@ -160,7 +160,7 @@ REPORT_OUT ?= reports/$(GRID)
 report: $(STAMP)
 	$(if $(filter $(GRID),$(TOY_GRIDS)),$(PYTHON) -m sb3_dsr.experiments.toy_grids report $(GRID) --out $(REPORT_OUT)/report.md,$(PYTHON) -m sb3_dsr.experiments.report $(REPORT_IN) --out $(REPORT_OUT))
 # The committed report of GRID (docs/results/GRID/: report.md and its PNGs) from the committed results/GRID; run it
-# after committing a run. tests/test_docs.py checks that the committed report.md is what this makes.
+# after committing a run. tests/research/test_docs.py checks that the committed report.md is what this makes.
 REPORT_DOCS_IN = $(shell $(PYTHON) -c "from sb3_dsr.experiments.grids import report_inputs; print(*report_inputs('$(GRID)'))")
 report-docs: $(STAMP)
 	$(if $(filter $(GRID),$(TOY_GRIDS)),$(PYTHON) -m sb3_dsr.experiments.toy_grids report $(GRID) --out docs/results/$(GRID)/report.md,$(PYTHON) -m sb3_dsr.experiments.report $(REPORT_DOCS_IN) --out docs/results/$(GRID))

@@ -32,11 +32,11 @@ import torch as th
 
 ROOT = Path(__file__).resolve().parents[1]
 DEVICE_TESTS = [
-    "tests/test_drq.py::test_predict_single_and_batch",
-    "tests/test_drq.py::test_save_load_round_trip_and_resume",
-    "tests/test_drq.py::test_bf16_fast_path_matches_fp32_on_same_batch",
-    "tests/test_drq.py::test_precision_option_resolution",
-    "tests/test_sb3_conformance.py",
+    "tests/library/test_drq.py::test_predict_single_and_batch",
+    "tests/library/test_drq.py::test_save_load_round_trip_and_resume",
+    "tests/library/test_drq.py::test_bf16_fast_path_matches_fp32_on_same_batch",
+    "tests/library/test_drq.py::test_precision_option_resolution",
+    "tests/library/test_sb3_conformance.py",
 ]
 
 

@@ -6,7 +6,7 @@ at a random start), and :func:`invariance_score` encodes them and returns the sh
 that is variance across backgrounds at a fixed state
 (:func:`~sb3_dsr.analysis.linear_probe.background_variance_share`): 0 when the latent ignores the background,
 1 when it sees nothing else. Only the background pixels differ between the renderings of one state; the
-body's pixels are identical (tested in ``tests/test_dmc_probe.py``).
+body's pixels are identical (tested in ``tests/research/test_dmc_probe.py``).
 """
 
 from __future__ import annotations

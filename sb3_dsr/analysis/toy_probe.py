@@ -15,7 +15,7 @@ agent settings and number of gradient updates; then, on the frozen encoder:
   (:func:`state_matched_measures`);
 * the share of the latent's variance that the background explains at a fixed state (:func:`background_share`).
 
-:func:`run_toy` does all of it for one variant, condition and seed; ``tests/test_probe.py`` asserts one
+:func:`run_toy` does all of it for one variant, condition and seed; ``tests/research/test_probe.py`` asserts one
 comparison; ``benchmarks/probe.py`` and the toy grids (:mod:`sb3_dsr.experiments.toy_grids`) repeat it over
 seeds, variants and conditions, with the encoder-gradient share of every loss term (:func:`encoder_gradient_norms`).
 """

@@ -2,7 +2,7 @@
 and (opt-in) glibc's malloc keeping freed memory.
 
 Everything here is an optimisation of the plain path, which computes the same function with public torch ops
-(``F.conv2d(...).relu_()`` in fp32); ``tests/test_cpu_fast.py`` runs both side by side.
+(``F.conv2d(...).relu_()`` in fp32); ``tests/library/test_cpu_fast.py`` runs both side by side.
 
 * :func:`cpu_has_native_bf16`: the probe behind ``precision="auto"`` (bf16 where oneDNN runs it natively, AMX or
   AVX512-BF16, where it measured faster: docs/speed.md);

@@ -1,10 +1,10 @@
 """The library on its own: DrQDSR and DrQ train on a pixel env defined here, and no extra's package is imported.
 
-Run as ``python tests/core_only.py [--block]`` in an environment with only ``pip install sb3-dsr`` (no extras):
+Run as ``python tests/library/core_only.py [--block]`` in an environment with only ``pip install sb3-dsr`` (no extras):
 it prints one line per algorithm and ``core only: ok``, and exits non-zero if training fails or ``sys.modules``
 holds a package of the ``envs``, ``zoo`` or ``research`` extras. ``--beyond-sb3`` allows the ones that
 stable-baselines3 imports on its own where they are installed (its Atari wrappers import OpenCV): what
-``tests/test_library.py`` runs in the full development environment, where every extra is installed.
+``tests/library/test_library.py`` runs in the full development environment, where every extra is installed.
 """
 
 from __future__ import annotations

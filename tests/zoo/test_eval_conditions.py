@@ -254,7 +254,7 @@ def test_report_shows_each_condition_the_ratio_and_the_cost_paired_by_seed_and_f
         if seed == 0:
             returns.pop("clean")
         _write_conditions(tmp_path / "drq_dsr" / WALKER / f"seed_{seed}", seed, "drq_dsr", returns, seeds_offset=seed)
-    text = report.conditions_tables(report.find_runs([tmp_path]))  # write_report's section (tests/test_runner.py)
+    text = report.conditions_tables(report.find_runs([tmp_path]))  # as write_report does
 
     def se(values: list[float]) -> float:
         return float(np.std(values, ddof=1) / np.sqrt(len(values)))

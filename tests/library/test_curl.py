@@ -308,7 +308,7 @@ def test_bad_input_is_refused_with_the_fix():
 @pytest.mark.slow
 def test_curl_learns_point_mass():
     """Return clearly above a random policy after a short run, as DrQ's test (same task and budget)."""
-    from tests.test_drq import learn_point_mass
+    from tests.library.test_drq import learn_point_mass
 
     learn_point_mass(CURL)
 
@@ -360,11 +360,11 @@ def test_yaml_covers_every_registered_task_with_the_references_settings(algo):
     from sb3_dsr import PAD, SVEA, zoo
 
     cls = {"curl": CURL, "pad": PAD, "svea": SVEA}[algo]
-    entries = yaml.safe_load((pathlib.Path(__file__).resolve().parents[1] / "hyperparams" / f"{algo}.yml").read_text())
+    entries = yaml.safe_load((pathlib.Path(__file__).resolve().parents[2] / "hyperparams" / f"{algo}.yml").read_text())
     registered = {env_id for env_id in gym.envs.registry if env_id.startswith("DistractingDMC-")}
     assert registered | {"DrivingDistracted-v0", "default"} == set(entries)
     zoo_keys = {"n_timesteps", "policy", "env_kwargs", *zoo.YAML_EXTRAS, "eval_adaptation"}
-    drq = yaml.safe_load((pathlib.Path(__file__).resolve().parents[1] / "hyperparams" / "drq.yml").read_text())
+    drq = yaml.safe_load((pathlib.Path(__file__).resolve().parents[2] / "hyperparams" / "drq.yml").read_text())
     for env_id, entry in entries.items():
         unknown = set(entry) - constructor_parameters(cls) - zoo_keys
         assert not unknown, f"{algo} {env_id}: {sorted(unknown)}"

@@ -38,7 +38,7 @@ from envs.driving_distractions import (
 from envs.driving_reference import IDMMobilDriver, constant_throttle, idle
 from tests.footage import clips
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SETTINGS = [None, "train", "test"]
 
 

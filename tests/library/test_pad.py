@@ -481,7 +481,7 @@ def test_an_encoder_without_a_convolutional_trunk_is_shared_whole():
 @pytest.mark.slow
 def test_pad_learns_point_mass():
     """Return clearly above a random policy after a short run, as DrQ's test (same task and budget)."""
-    from tests.test_drq import learn_point_mass
+    from tests.library.test_drq import learn_point_mass
 
     model, eval_env, random_return = learn_point_mass(PAD, ss_net_arch=[128, 128])
     adapted_return, _ = evaluate_with_adaptation(model, eval_env, n_eval_episodes=10)

@@ -58,7 +58,7 @@ def test_default_buffer_is_frame_once():
 
 def test_optimize_memory_usage_is_passed_to_an_sb3_buffer():
     """SAC's optimize_memory_usage=True means what it means in SB3 with SB3's ReplayBuffer (refused only with the
-    frame-once default buffer, see tests/test_sb3_conformance.py), and DrQ trains from that buffer."""
+    frame-once default buffer, see tests/library/test_sb3_conformance.py), and DrQ trains from that buffer."""
     model = small_drq(
         replay_buffer_class=ReplayBuffer,
         optimize_memory_usage=True,

@@ -34,7 +34,7 @@ from sb3_dsr.zoo.experiment import DSRExperimentManager, Launch
 from tests.subprocesses import child_env, finish, start
 
 th.set_num_threads(1)
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 ENV_ID = "DistractingDMC-reacher-easy-v0"
 N_STEPS = 300
 EVAL_FREQ = 150

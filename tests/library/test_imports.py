@@ -29,7 +29,7 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 PACKAGES = ("sb3_dsr", "envs")
 LAYERED = ("sb3_dsr", "envs", "benchmarks")
 CYCLE = [["p.a", "p.b", "p.a"]]
@@ -348,13 +348,12 @@ def test_the_buffer_is_pickled_under_its_public_path() -> None:
 
 
 def test_every_test_file_is_on_a_layer() -> None:
-    """conftest.py's TEST_LAYERS names every test file once, on one of the package's layers, so that
-    ``pytest --layer library`` (``make test-lib``) runs all the library's tests."""
+    """Every test file is in the folder of one of the package's layers (conftest.py TEST_LAYERS), none elsewhere,
+    so that ``pytest tests/library`` (``make test-lib``) runs all the library's tests."""
     import conftest
 
-    files = sorted(path.stem for path in (REPO / "tests").glob("test_*.py"))
-    listed = [stem for stems in conftest.TEST_LAYERS.values() for stem in stems]
-    assert sorted(set(listed)) == sorted(listed), "a test file is on two layers"
-    assert [stem for stem in files if stem not in listed] == [], "test files on no layer: add them to TEST_LAYERS"
-    assert [stem for stem in listed if stem not in files] == [], "TEST_LAYERS names files that do not exist"
-    assert set(conftest.TEST_LAYERS) == {"library", "envs", "zoo", "research"}
+    assert conftest.TEST_LAYERS == ("library", "envs", "zoo", "research")
+    folders = {path.relative_to(REPO / "tests").parts[:-1] for path in (REPO / "tests").rglob("test_*.py")}
+    assert folders == {(layer,) for layer in conftest.TEST_LAYERS}, "test files outside tests/<layer>/"
+    for layer in conftest.TEST_LAYERS:
+        assert (REPO / "tests" / layer / "__init__.py").is_file(), f"tests/{layer} is not a package"

@@ -72,7 +72,7 @@ th.set_num_threads(1)
 
 IMAGE_SIZE = 16
 EPISODE_STEPS = 20  # so the most a return can be is 20 (per-step reward in [0, 1])
-DOCS_PAGE = pathlib.Path(__file__).resolve().parents[1] / "docs" / "coming-from-sac.md"
+DOCS_PAGE = pathlib.Path(__file__).resolve().parents[2] / "docs" / "coming-from-sac.md"
 
 
 @dataclass(frozen=True)

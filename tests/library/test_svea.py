@@ -355,7 +355,7 @@ def test_bad_input_is_refused_with_the_fix():
 @pytest.mark.slow
 def test_svea_learns_point_mass():
     """Return clearly above a random policy after a short run, as DrQ's test (same task and budget)."""
-    from tests.test_drq import learn_point_mass
+    from tests.library.test_drq import learn_point_mass
 
     learn_point_mass(SVEA)
 

@@ -86,7 +86,7 @@ def test_sampled_values_convert_back_from_the_trial_and_stay_in_the_search_space
 
 
 def test_docs_list_the_search_space_as_the_samplers_sample_it():
-    text = (Path(__file__).resolve().parents[1] / "docs" / "experiments.md").read_text()
+    text = (Path(__file__).resolve().parents[2] / "docs" / "experiments.md").read_text()
     for part, params in SEARCH_SPACE.items():
         row = "; ".join(f"`{param.name}` {param.describe()}" for param in params)
         assert f" | {row} |" in text, f"docs/experiments.md lacks the {part} row of the search space: {row}"

@@ -3,7 +3,7 @@
 The packages of the extras are installed here (``make install`` installs ``all``); a subprocess makes one of them
 absent the way Python itself knows absence (``sys.modules[name] = None``: ``import`` raises ``ImportError`` and
 ``importlib.util.find_spec`` returns None), so what a core-only install sees is what these tests see.
-``tests/core_only.py`` is the same check for a real core-only environment (README, "Installing").
+``tests/library/core_only.py`` is the same check for a real core-only environment (README, "Installing").
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from sb3_dsr.extras import EXTRAS, MissingExtraError, missing_modules, require_e
 from sb3_dsr.svea import footage
 from sb3_dsr.svea.augmentations import FootageOverlay
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 def run_without(modules: tuple[str, ...], code: str) -> subprocess.CompletedProcess:
@@ -33,7 +33,7 @@ def test_drq_dsr_and_drq_train_without_importing_any_extra():
     """DrQDSR and DrQ train 50 steps on a pixel env defined in the script, and neither ``import sb3_dsr`` nor the
     training imports a package of the envs, zoo or research extras (beyond what SB3 imports on its own)."""
     result = subprocess.run(
-        [sys.executable, "tests/core_only.py", "--beyond-sb3"], capture_output=True, text=True, cwd=REPO
+        [sys.executable, "tests/library/core_only.py", "--beyond-sb3"], capture_output=True, text=True, cwd=REPO
     )
     assert result.returncode == 0, result.stderr
     assert "DrQDSR: 50 steps" in result.stdout and "core only: ok" in result.stdout

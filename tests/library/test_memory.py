@@ -44,7 +44,7 @@ def test_large_blocks_come_from_the_heap_and_are_kept_after_free():
 TRAIN_PROBE = r"""
 import ctypes, sys
 import numpy as np
-sys.path.insert(0, "tests")
+sys.path.insert(0, "tests/library")
 from core_only import make_pixel_env
 from sb3_dsr import DrQ
 from sb3_dsr.common.cpu_fast import reuse_freed_memory
@@ -71,6 +71,6 @@ def test_training_leaves_malloc_alone_until_the_program_opts_in():
     """``learn()`` on CPU does not change the process's allocator (a 96 MB block is still mmapped after it);
     ``reuse_freed_memory()``, the explicit opt-in, does."""
     result = subprocess.run(
-        [sys.executable, "-c", TRAIN_PROBE], capture_output=True, text=True, check=True, cwd=Path(__file__).parents[1]
+        [sys.executable, "-c", TRAIN_PROBE], capture_output=True, text=True, check=True, cwd=Path(__file__).parents[2]
     )
     assert result.stdout.split() == ["True", "True", "True", "False"]

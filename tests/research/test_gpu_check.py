@@ -14,7 +14,7 @@ import pytest
 from packaging.requirements import Requirement
 from packaging.utils import canonicalize_name
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 GPU_WHEELS = ROOT / ".cache" / "gpu-wheels"
 #: What the borrowed GPU machines have (Python 3.12): the wheel set may lean on these and nothing else.
 GPU_MACHINE_HAS = {"torch", "numpy", "scipy", "matplotlib", "opencv-python", "opencv-python-headless"}

@@ -389,7 +389,7 @@ def test_protocols_and_difficulty_resolution():
 
 
 def test_davis_directory_drives_the_env(tmp_path, monkeypatch):
-    from tests.test_videos import make_fake_davis
+    from tests.envs.test_videos import make_fake_davis
 
     monkeypatch.setenv("SB3_DSR_CACHE", str(tmp_path / "cache"))
     davis = make_fake_davis(tmp_path / "davis", train=2, val=30)
