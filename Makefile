@@ -94,7 +94,7 @@ format: $(STAMP)
 # Table A1's 256, 64x64 frames instead of 84x84 (ENV_KWARGS, the mini grid's settings; on another ENV the
 # YAML's own env_kwargs unless ENV_KWARGS is given, since rl-zoo3's --env-kwargs replaces them all),
 # EVAL_EPISODES test episodes every EVAL_FREQ steps. Torch threads: THREADS if given, else one per core that is
-# idle over the second before the start (sb3_dsr/common/cores.py; two threads on two busy cores were 8x slower
+# idle over the second before the start (sb3_dsr/zoo/cores.py; two threads on two busy cores were 8x slower
 # per gradient step than one, on idle cores 1.7x faster); the summary prints the count.
 # STEPS=125000 TRAIN_ARGS= ENV_KWARGS= is the paper's run. A killed run resumes: python -m sb3_dsr.zoo resume <run dir>.
 STEPS ?= 2250
@@ -104,7 +104,7 @@ SAVE_FREQ ?= 1000
 TRAIN_ARGS ?= -params batch_size:32
 MAIN_JOB_ENV_KWARGS = action_repeat:4 size:64 "distraction:'hard'" "protocol:'paper'" "videos:'train'"
 ENV_KWARGS ?= $(if $(filter DistractingDMC-reacher-easy-v0,$(ENV)),$(MAIN_JOB_ENV_KWARGS))
-IDLE_CORES = $(shell $(PYTHON) -m sb3_dsr.common.cores)
+IDLE_CORES = $(shell $(PYTHON) -m sb3_dsr.zoo.cores)
 TRAIN_THREADS = $(if $(filter command line environment environment override,$(origin THREADS)),$(THREADS),$(IDLE_CORES))
 train: $(STAMP)
 	$(PYTHON) -m sb3_dsr.zoo train --algo $(ALGO) --env $(ENV) -n $(STEPS) --seed $(SEED) -f $(LOGDIR) \

@@ -67,7 +67,7 @@ from sb3_dsr.analysis.runs import (
 from sb3_dsr.analysis.state_matched import TRANSFERS, run_state_matched, save_state_matched_latents
 from sb3_dsr.analysis.state_set import clean_env_kwargs, state_set_spec
 from sb3_dsr.common.atomic import atomic_path
-from sb3_dsr.common.provenance import machine_record
+from sb3_dsr.zoo.provenance import machine_record
 
 __all__ = [
     "EPISODES",

@@ -46,7 +46,7 @@ from sb3_dsr.analysis.runs import (
     resolve_model,
 )
 from sb3_dsr.common.atomic import atomic_path, write_text_atomic
-from sb3_dsr.common.provenance import machine_record
+from sb3_dsr.zoo.provenance import machine_record
 
 __all__ = [
     "PAIRS_DRAWN",

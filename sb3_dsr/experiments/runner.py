@@ -401,8 +401,8 @@ def precision_mismatch(grid_name: str, device: str | None) -> str | None:
         return None
     import torch as th
 
-    from sb3_dsr.common.provenance import cpu_model
     from sb3_dsr.drq.policies import cpu_has_native_bf16
+    from sb3_dsr.zoo.provenance import cpu_model
 
     on_cuda = th.cuda.is_available() and (device is None or device.startswith("cuda"))
     if (on_cuda and th.cuda.is_bf16_supported()) or cpu_has_native_bf16():

@@ -161,7 +161,7 @@ def _run_job(job: tuple[str, str, int, int]) -> dict[str, Any]:
     import torch as th
 
     from sb3_dsr.analysis.toy_probe import run_toy
-    from sb3_dsr.common.provenance import machine_record
+    from sb3_dsr.zoo.provenance import machine_record
 
     th.set_num_threads(1)
     variant, condition, seed, steps = job

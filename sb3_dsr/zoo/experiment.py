@@ -60,8 +60,8 @@ except ImportError:
     raise
 
 from sb3_dsr.common.cpu_fast import reuse_freed_memory
-from sb3_dsr.common.provenance import machine_record
 from sb3_dsr.zoo.conditions import DEFAULT_EVAL_SEED, EvalCondition, layered_kwargs, parse_eval_conditions
+from sb3_dsr.zoo.provenance import machine_record
 from sb3_dsr.zoo.registration import (
     ALGORITHMS,
     algorithm_class,

@@ -23,10 +23,10 @@ from envs.toy import PixelPointMassEnv
 from sb3_dsr import DrQ, DrQDSR
 from sb3_dsr.analysis.state_matched import load_state_matched_latents
 from sb3_dsr.analysis.tsne import load_latents, pair_distance_ratio
-from sb3_dsr.common import provenance
 from sb3_dsr.drq.policies import resolve_autocast_dtype
 from sb3_dsr.experiments import evidence, report, runner
 from sb3_dsr.experiments.grids import RunSpec, grid, select
+from sb3_dsr.zoo import provenance
 from sb3_dsr.zoo.callbacks import CHECKPOINT_MANIFEST, ResumableCheckpointCallback, latest_checkpoint
 from sb3_dsr.zoo.conditions import DEFAULT_EVAL_SEED
 

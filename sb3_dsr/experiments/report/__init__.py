@@ -37,7 +37,7 @@ both units: environment frames and agent steps (frames = agent steps x action re
   minus DrQ on the primary measures with a 95% interval, Welch's p, Holm over the primary family and the
   detectable difference; a run whose probe predates them and that no re-read covers is listed as such;
 * where the runs ran: runs per CPU, device, encoder precision, torch version and code revision, from the
-  machine record of each segment of the run files (:mod:`sb3_dsr.common.provenance`).
+  machine record of each segment of the run files (:mod:`sb3_dsr.zoo.provenance`).
 
 Modules: :mod:`~sb3_dsr.experiments.report.runs` (finding and reading runs, budgets, machines),
 :mod:`~sb3_dsr.experiments.report.returns` (return tables, comparisons, aggregate),

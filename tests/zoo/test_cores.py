@@ -1,4 +1,4 @@
-"""sb3_dsr.common.cores: idle cores from two samples of /proc/stat (what ``make train`` gives torch)."""
+"""sb3_dsr.zoo.cores: idle cores from two samples of /proc/stat (what ``make train`` gives torch)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from sb3_dsr.common.cores import busy_cores, idle_cores, read_cpu_times
+from sb3_dsr.zoo.cores import busy_cores, idle_cores, read_cpu_times
 
 STAT = "cpu  {user} 0 {system} {idle} {iowait} 0 0 0 0 0\ncpu0 1 2 3 4 5 6 7 8 0 0\n"
 
@@ -42,6 +42,6 @@ def test_idle_cores_is_all_cores_on_an_idle_machine_and_at_least_one(tmp_path):
 
 
 def test_the_module_prints_a_count():
-    out = subprocess.run([sys.executable, "-m", "sb3_dsr.common.cores", "--interval", "0.1"], capture_output=True,
+    out = subprocess.run([sys.executable, "-m", "sb3_dsr.zoo.cores", "--interval", "0.1"], capture_output=True,
                          text=True, check=True).stdout  # fmt: skip
     assert 1 <= int(out) <= (os.cpu_count() or 1)

@@ -1,4 +1,4 @@
-"""How many CPU cores are idle now, measured over a second (``python -m sb3_dsr.common.cores`` prints it).
+"""How many CPU cores are idle now, measured over a second (``python -m sb3_dsr.zoo.cores`` prints it).
 
 ``make train`` gives torch one thread per idle core. The 1-minute load average lags: right after an install it
 still counts the install's load and made an idle 2-core machine train on one thread. Two samples of

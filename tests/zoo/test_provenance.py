@@ -13,8 +13,8 @@ import torch as th
 from stable_baselines3 import SAC
 
 from sb3_dsr import DrQ
-from sb3_dsr.common import provenance
 from sb3_dsr.drq.policies import cpu_has_native_bf16
+from sb3_dsr.zoo import provenance
 from tests.toy_env import PixelPointMassEnv
 
 SMALL = {"buffer_size": 100, "learning_starts": 10, "batch_size": 8, "device": "cpu"}
