@@ -1,11 +1,12 @@
-"""Stable-Baselines3's own tests, run against every algorithm of the package on a small pixel env.
+"""Stable-Baselines3's own tests, run against the package's algorithms on a small pixel env.
 
 The tests below are SB3 2.9's ``tests/test_save_load.py``, ``test_run.py``, ``test_predict.py``,
 ``test_deterministic.py``, ``test_train_eval_mode.py``, ``test_callbacks.py``, the ``truncate_last_traj``
 cases of ``test_her.py``, and sb3-contrib's ``set_parameters``/``exact_match`` case of its
 ``tests/test_save_load.py``. Each keeps SB3's name and assertions and is parametrised over
 :data:`ALGORITHMS`, the one list of the package's algorithms (what an algorithm needs that the others do not
-lives in its :class:`AlgorithmSpec` row). Every test is marked with how it relates to SB3's:
+lives in its :class:`AlgorithmSpec` row): all of them for the tests of what CURL, PAD and SVEA change
+(``every_algorithm``), DrQDSR and DrQ for the others (:data:`FULL_SUITE`). Every test is marked with how it relates to SB3's:
 
 - ``sb3_adapted``: SB3's steps and assertions as written; the environment is ``PixelPointMassEnv`` at 16x16
   (SB3's ``FakeImageEnv`` where SB3 used it), budgets are tiny, and SB3 names with a counterpart here are
@@ -118,13 +119,21 @@ TINY_POLICY_KWARGS = dict(net_arch=[16], features_dim=16, encoder_kwargs=dict(n_
 TINY_KWARGS = dict(batch_size=8)
 
 
-# `make test-fast` runs the suite for DrQDSR (which goes through every DrQ code path); `make test` for all.
-@pytest.fixture(
-    params=[spec if spec.cls is DrQDSR else pytest.param(spec, marks=pytest.mark.slow) for spec in ALGORITHMS],
-    ids=str,
-)
-def algo(request: pytest.FixtureRequest) -> AlgorithmSpec:
-    return request.param
+#: The suite runs in full on DrQDSR (which goes through every DrQ code path but DrQ's own update) and on DrQ, the
+#: backbone. CURL, PAD and SVEA change DrQ's constructor, networks, update and saved state and nothing else (the
+#: env handling, callbacks, buffer and predict are DrQ's): they run the tests marked ``every_algorithm``, of those.
+FULL_SUITE = (DrQDSR, DrQ)
+every_algorithm = pytest.mark.every_algorithm
+
+
+def pytest_generate_tests(metafunc: pytest.Metafunc) -> None:
+    """``algo``: DrQDSR (in ``make test-fast`` too) and, marked slow, the other algorithms the test runs on."""
+    if "algo" not in metafunc.fixturenames:
+        return
+    every = metafunc.definition.get_closest_marker("every_algorithm") is not None
+    specs = [spec for spec in ALGORITHMS if every or spec.cls in FULL_SUITE]
+    params = [spec if spec.cls is DrQDSR else pytest.param(spec, marks=pytest.mark.slow) for spec in specs]
+    metafunc.parametrize("algo", params, ids=str)
 
 
 def pixel_env(**kwargs: Any) -> PixelPointMassEnv:
@@ -196,6 +205,7 @@ sb3_equivalent = pytest.mark.sb3_equivalent
 
 @sb3_adapted
 @pytest.mark.parametrize("encoder", ["pixel_encoder", pytest.param("batch_norm", marks=pytest.mark.slow)])
+@every_algorithm
 def test_save_load(tmp_path, algo, encoder):
     """SB3's test_save_load; ``encoder="batch_norm"`` is sb3-contrib's case (integer tensors in the state dict,
     hence its ``rand_like``): get/set_parameters with exact_match, save, load on every device, learn again."""
@@ -398,6 +408,7 @@ def test_set_env(tmp_path, algo):
 
 
 @sb3_adapted
+@every_algorithm
 def test_exclude_include_saved_params(tmp_path, algo):
     """SB3's test_exclude_include_saved_params: save(exclude/include) and load(custom_objects)."""
     env = DummyVecEnv([pixel_env])
@@ -609,6 +620,7 @@ def test_save_load_policy_cnn_sde(algo):
 
 
 @sb3_equivalent
+@every_algorithm
 def test_save_load_policy(tmp_path, algo):
     """SB3's test_save_load_policy with CnnPolicy and use_sde=False: policy and actor saved and loaded alone.
     Equivalent: SAC's actor has its own features extractor and reads pixels; this actor reads the critic's
@@ -725,6 +737,7 @@ def test_load_invalid_object(tmp_path, algo):
 
 
 @sb3_adapted
+@every_algorithm
 def test_target_update_interval(tmp_path, algo):
     """SB3's test_dqn_target_update_interval: the interval survives a reload (and DrQ's actor interval)."""
     env = make_vec_env(pixel_env, n_envs=2)
@@ -846,6 +859,7 @@ def test_save_load_lr_schedule_portable(tmp_path, algo):
 @pytest.mark.parametrize(
     "ent_coef", ["auto", pytest.param(0.01, marks=pytest.mark.slow), pytest.param("auto_0.01", marks=pytest.mark.slow)]
 )
+@every_algorithm
 def test_sac(algo, ent_coef):
     """SB3's test_sac: each entropy-coefficient mode trains, with (zero) action noise."""
     model = make_model(
@@ -1066,6 +1080,7 @@ SEED = 0
 
 
 @sb3_adapted
+@every_algorithm
 def test_deterministic_training_common(algo):
     """SB3's test_deterministic_training_common: the same seed gives the same actions and rewards."""
     results = [[], []]
@@ -1136,6 +1151,7 @@ BATCH_NORM_POLICY = dict(net_arch=[16, 16], encoder_class=BatchNormDropoutEncode
 
 
 @sb3_equivalent
+@every_algorithm
 def test_sac_train_with_batch_norm(algo):
     """SB3's test_sac_train_with_batch_norm: with tau=0 (and the baselines' encoder_tau=0, the same rate for the
     encoder) the target's weights stay, but the BatchNorm running
@@ -1213,6 +1229,7 @@ def test_offpolicy_collect_rollout_batch_norm(algo):
 
 
 @sb3_equivalent
+@every_algorithm
 def test_predict_with_dropout_batch_norm(algo):
     """SB3's test_predict_with_dropout_batch_norm: deterministic predictions are repeatable (eval mode: no
     dropout) and leave BatchNorm untouched. Equivalent: the actor's extractor is the critic's encoder."""
@@ -1654,6 +1671,7 @@ def test_policy_load_takes_saved_normalize_images(tmp_path, algo):
         make_model(algo, pixel_env(), buffer_size=100, policy_kwargs=dict(normalize_images=False))
 
 
+@every_algorithm
 def test_target_update_copies_batch_norm_running_statistics(algo):
     """Defect 2: each target update averages the weights (tau) and copies the BatchNorm running statistics,
     which the target, always in eval mode, would otherwise never receive."""
@@ -1710,6 +1728,7 @@ REFUSED_SAC_POLICY_KWARGS = [
 
 
 @pytest.mark.parametrize(("argument", "value", "alternative"), REFUSED_SAC_ARGUMENTS, ids=lambda x: str(x))
+@every_algorithm
 def test_refused_sac_argument_names_itself_and_the_alternative(algo, argument, value, alternative):
     """Defect 3: a SAC argument that cannot work here raises a ValueError naming it and what to pass instead."""
     with pytest.raises(ValueError) as error:
@@ -1733,11 +1752,13 @@ def test_sac_policy_names_are_refused_with_the_alternative(algo, policy):
         make_model(algo, pixel_env(), policy=policy, buffer_size=100)
 
 
+@every_algorithm
 def test_unknown_policy_argument_is_still_a_type_error(algo):
     with pytest.raises(TypeError, match="unexpected keyword argument 'net_arc'"):
         make_model(algo, pixel_env(), buffer_size=100, policy_kwargs=dict(net_arc=[16]))
 
 
+@every_algorithm
 def test_sac_arguments_at_their_defaults_and_dict_net_arch_are_accepted(algo):
     """SAC code carried over runs: the refused arguments at SAC's defaults, ``net_arch=dict(pi=..., qf=...)`` (the
     actor's and each Q head's layers) and ``normalize_images=True``."""
