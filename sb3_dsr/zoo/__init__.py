@@ -10,7 +10,9 @@
 * :mod:`sb3_dsr.zoo.conditions`: further evaluation conditions (``eval_conditions``) and paired reset seeds;
 * :mod:`sb3_dsr.zoo.runs`: the run file and preparing a run directory for its resume;
 * :mod:`sb3_dsr.zoo.summary`: the end-of-run summary (evaluation, learning curve, video, commands);
-* :mod:`sb3_dsr.zoo.cli`: ``python -m sb3_dsr.zoo``.
+* :mod:`sb3_dsr.zoo.cli`: ``python -m sb3_dsr.zoo``;
+* :mod:`sb3_dsr.zoo.provenance`: the machine record each run file keeps (CPU, native bf16, threads, versions);
+* :mod:`sb3_dsr.zoo.cores`: the cores idle now (``make train``'s torch threads).
 
 The names below are imported lazily (PEP 562): the start-up hook imports this package at every interpreter
 start, which must stay cheap.

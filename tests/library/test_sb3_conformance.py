@@ -6,7 +6,8 @@ cases of ``test_her.py``, and sb3-contrib's ``set_parameters``/``exact_match`` c
 ``tests/test_save_load.py``. Each keeps SB3's name and assertions and is parametrised over
 :data:`ALGORITHMS`, the one list of the package's algorithms (what an algorithm needs that the others do not
 lives in its :class:`AlgorithmSpec` row): all of them for the tests of what CURL, PAD and SVEA change
-(``every_algorithm``), DrQDSR and DrQ for the others (:data:`FULL_SUITE`). Every test is marked with how it relates to SB3's:
+(``every_algorithm``), DrQDSR and DrQ for the others (:data:`FULL_SUITE`). Every test is marked with how it
+relates to SB3's:
 
 - ``sb3_adapted``: SB3's steps and assertions as written; the environment is ``PixelPointMassEnv`` at 16x16
   (SB3's ``FakeImageEnv`` where SB3 used it), budgets are tiny, and SB3 names with a counterpart here are
