@@ -4,9 +4,7 @@ determinism, logging, refusals, learning on the small pixel task and tiny runs o
 from __future__ import annotations
 
 import copy
-import inspect
 import os
-import pathlib
 
 import gymnasium as gym
 import numpy as np
@@ -338,48 +336,3 @@ def test_curl_trains_and_predicts_on_driving_distracted():
     assert np.isfinite(model.logger.name_to_value["train/curl_loss"])
     obs, _ = env.reset(seed=1)
     assert env.action_space.contains(model.predict(obs)[0])
-
-
-def constructor_parameters(cls: type) -> set[str]:
-    names: set[str] = set()
-    for klass in cls.__mro__:
-        if "__init__" in vars(klass):
-            names |= set(inspect.signature(klass.__init__).parameters)
-    return names
-
-
-@pytest.mark.parametrize("algo", ["curl", "pad", "svea"])
-@pytest.mark.extra("zoo")
-@pytest.mark.extra("envs")
-def test_yaml_covers_every_registered_task_with_the_references_settings(algo):
-    """hyperparams/curl.yml, pad.yml and svea.yml: every registered task, only constructor arguments and rl-zoo3 /
-    sb3_dsr.zoo keys (``eval_adaptation`` is PAD's evaluation switch for the zoo), the comparison's budget and
-    evaluation, and each model builds from its entries."""
-    import yaml
-
-    from sb3_dsr import PAD, SVEA, zoo
-
-    cls = {"curl": CURL, "pad": PAD, "svea": SVEA}[algo]
-    entries = yaml.safe_load((pathlib.Path(__file__).resolve().parents[2] / "hyperparams" / f"{algo}.yml").read_text())
-    registered = {env_id for env_id in gym.envs.registry if env_id.startswith("DistractingDMC-")}
-    assert registered | {"DrivingDistracted-v0", "default"} == set(entries)
-    zoo_keys = {"n_timesteps", "policy", "env_kwargs", *zoo.YAML_EXTRAS, "eval_adaptation"}
-    drq = yaml.safe_load((pathlib.Path(__file__).resolve().parents[2] / "hyperparams" / "drq.yml").read_text())
-    for env_id, entry in entries.items():
-        unknown = set(entry) - constructor_parameters(cls) - zoo_keys
-        assert not unknown, f"{algo} {env_id}: {sorted(unknown)}"
-        assert (entry["encoder_tau"], entry["tau"], entry["ent_coef_lr"], entry["n_q_augs"]) == (0.05, 0.01, 1e-4, 1)
-        for key in ("n_timesteps", "eval_freq", "n_eval_episodes", "env_kwargs", "eval_env_kwargs", "buffer_size"):
-            assert entry.get(key) == drq[env_id].get(key), (env_id, key)  # the comparison's protocol
-        expected_lr = 2e-4 if (algo, env_id) == ("curl", "DistractingDMC-cheetah-run-v0") else 1e-3
-        assert entry["learning_rate"] == expected_lr
-        assert entry["batch_size"] == (64 if env_id == "DrivingDistracted-v0" else 128)
-    default = dict(entries["default"])
-    kwargs = {k: v for k, v in default.items() if k not in zoo_keys}
-    kwargs["policy_kwargs"] = eval(kwargs["policy_kwargs"])  # noqa: S307 (rl-zoo3 evaluates it the same way)
-    model = cls(default["policy"], PixelPointMassEnv(size=24), **{**kwargs, "buffer_size": 100})
-    assert model.policy.features_dim == (50 if algo == "curl" else 100)
-    if algo == "pad":
-        assert default["eval_adaptation"] is True and model.adapter().batch_size == 32
-    if algo == "svea":  # DMC-GB's SVEA: alpha = beta = 0.5, the random convolution
-        assert (model.svea_alpha, model.svea_beta, model.strong_augmentation) == (0.5, 0.5, "conv")

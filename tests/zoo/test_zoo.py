@@ -28,10 +28,11 @@ import torch as th
 import yaml
 
 import envs
-from sb3_dsr import DrQ, DrQDSR, DSRConfig, SequenceReplayBuffer, zoo
+from sb3_dsr import CURL, PAD, SVEA, DrQ, DrQDSR, DSRConfig, SequenceReplayBuffer, zoo
 from sb3_dsr.zoo import hook
 from sb3_dsr.zoo.experiment import DSRExperimentManager, Launch
 from tests.subprocesses import child_env, finish, start
+from tests.toy_env import PixelPointMassEnv
 
 th.set_num_threads(1)
 ROOT = Path(__file__).resolve().parents[2]
@@ -217,6 +218,37 @@ def test_yaml_holds_table_a1_for_every_registered_task(algo, cls):
         assert entry["n_timesteps"] * repeat == 500_000 and entry["eval_freq"] * repeat == 10_000
         assert entry["batch_size"] == 256
         assert (entry["env_kwargs"]["videos"], entry["eval_env_kwargs"]["videos"]) == ("train", "test")
+
+
+@pytest.mark.parametrize("algo", ["curl", "pad", "svea"])
+def test_yaml_covers_every_registered_task_with_the_references_settings(algo):
+    """hyperparams/curl.yml, pad.yml and svea.yml: every registered task, only constructor arguments and rl-zoo3 /
+    sb3_dsr.zoo keys (``eval_adaptation`` is PAD's evaluation switch for the zoo), the comparison's budget and
+    evaluation, and each model builds from its entries."""
+    cls = {"curl": CURL, "pad": PAD, "svea": SVEA}[algo]
+    entries = load_yaml(algo)
+    registered = {env_id for env_id in gym.envs.registry if env_id.startswith("DistractingDMC-")}
+    assert registered | {"DrivingDistracted-v0", "default"} == set(entries)
+    zoo_keys = {"n_timesteps", "policy", "env_kwargs", *zoo.YAML_EXTRAS, "eval_adaptation"}
+    drq = load_yaml("drq")
+    for env_id, entry in entries.items():
+        unknown = set(entry) - constructor_parameters(cls) - zoo_keys
+        assert not unknown, f"{algo} {env_id}: {sorted(unknown)}"
+        assert (entry["encoder_tau"], entry["tau"], entry["ent_coef_lr"], entry["n_q_augs"]) == (0.05, 0.01, 1e-4, 1)
+        for key in ("n_timesteps", "eval_freq", "n_eval_episodes", "env_kwargs", "eval_env_kwargs", "buffer_size"):
+            assert entry.get(key) == drq[env_id].get(key), (env_id, key)  # the comparison's protocol
+        expected_lr = 2e-4 if (algo, env_id) == ("curl", "DistractingDMC-cheetah-run-v0") else 1e-3
+        assert entry["learning_rate"] == expected_lr
+        assert entry["batch_size"] == (64 if env_id == "DrivingDistracted-v0" else 128)
+    default = dict(entries["default"])
+    kwargs = {k: v for k, v in default.items() if k not in zoo_keys}
+    kwargs["policy_kwargs"] = eval(kwargs["policy_kwargs"])  # noqa: S307 (rl-zoo3 evaluates it the same way)
+    model = cls(default["policy"], PixelPointMassEnv(size=24), **{**kwargs, "buffer_size": 100})
+    assert model.policy.features_dim == (50 if algo == "curl" else 100)
+    if algo == "pad":
+        assert default["eval_adaptation"] is True and model.adapter().batch_size == 32
+    if algo == "svea":  # DMC-GB's SVEA: alpha = beta = 0.5, the random convolution
+        assert (model.svea_alpha, model.svea_beta, model.strong_augmentation) == (0.5, 0.5, "conv")
 
 
 def manager(algo: str, tmp_path: Path, launch: Launch | None = None, **kwargs) -> DSRExperimentManager:
