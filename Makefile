@@ -96,8 +96,12 @@ format: $(STAMP)
 # EVAL_EPISODES test episodes every EVAL_FREQ steps. Torch threads: THREADS if given, else one per core that is
 # idle over the second before the start (sb3_dsr/zoo/cores.py; two threads on two busy cores were 8x slower
 # per gradient step than one, on idle cores 1.7x faster); the summary prints the count.
-# STEPS=125000 TRAIN_ARGS= ENV_KWARGS= is the paper's run. A killed run resumes: python -m sb3_dsr.zoo resume <run dir>.
+# Training stops once TIME_LIMIT minutes have passed since the start (after a checkpoint; the summary follows and
+# says so), so that the job ends within about 10 minutes on a CPU slower than those measured; TIME_LIMIT= trains
+# all STEPS. STEPS=125000 TRAIN_ARGS= ENV_KWARGS= TIME_LIMIT= is the paper's run. A killed or stopped run resumes:
+# python -m sb3_dsr.zoo resume <run dir>.
 STEPS ?= 2250
+TIME_LIMIT ?= 9
 EVAL_FREQ ?= 450
 EVAL_EPISODES ?= 5
 SAVE_FREQ ?= 1000
@@ -109,7 +113,8 @@ TRAIN_THREADS = $(if $(filter command line environment environment override,$(or
 train: $(STAMP)
 	$(PYTHON) -m sb3_dsr.zoo train --algo $(ALGO) --env $(ENV) -n $(STEPS) --seed $(SEED) -f $(LOGDIR) \
 		--eval-freq $(EVAL_FREQ) --eval-episodes $(EVAL_EPISODES) --save-freq $(SAVE_FREQ) \
-		--num-threads $(TRAIN_THREADS) --progress $(if $(ENV_KWARGS),--env-kwargs $(ENV_KWARGS)) $(TRAIN_ARGS)
+		--num-threads $(TRAIN_THREADS) --progress $(if $(TIME_LIMIT),--time-limit $(TIME_LIMIT)) \
+		$(if $(ENV_KWARGS),--env-kwargs $(ENV_KWARGS)) $(TRAIN_ARGS)
 
 # Experiment grids (sb3_dsr/experiments/grids.py) through the runner: runs whose results are in
 # results/<grid>/ are skipped, finished ones are copied there, killed ones resume from their last checkpoint;

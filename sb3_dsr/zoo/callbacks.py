@@ -13,6 +13,8 @@
   With ``reset_seed`` it resets episode ``i`` of every evaluation with ``reset_seed + i``, and with
   ``conditions`` (:class:`ConditionEvaluation`) it evaluates the policy under further conditions at the same
   timesteps, each into its own ``evaluations_<name>.npz`` (:mod:`sb3_dsr.zoo.conditions`).
+* :class:`TimeLimitCallback` ends training once a wall-clock limit has passed, after a checkpoint, so that
+  ``python -m sb3_dsr.zoo resume`` finishes the run.
 """
 
 from __future__ import annotations
@@ -22,12 +24,13 @@ import json
 import math
 import os
 import re
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
+from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecEnv, sync_envs_normalization
 
@@ -40,6 +43,7 @@ __all__ = [
     "Checkpoint",
     "ConditionEvaluation",
     "ResumableCheckpointCallback",
+    "TimeLimitCallback",
     "checkpoint_steps",
     "latest_checkpoint",
     "load_metrics_function",
@@ -490,3 +494,38 @@ class ResumableCheckpointCallback(CheckpointCallback):
                 steps = checkpoint_steps(path.name)
                 if steps is not None and steps < keep_steps:
                     path.unlink(missing_ok=True)
+
+
+class TimeLimitCallback(BaseCallback):
+    """Ends training at the first rollout end after ``limit_s`` seconds since ``started`` (a ``time.time()``).
+
+    The stop comes at a rollout end, where the checkpoint callback's checkpoints come, so ``checkpoint`` (the
+    run's :class:`ResumableCheckpointCallback`, if any) saves one there first and ``resume`` continues from it
+    to the planned total; the next ``on_step`` returns False, which ends SB3's ``learn`` (the step it belongs to
+    is not stored). rl-zoo3 then saves the model as after a finished run.
+
+    :param limit_s: seconds since ``started`` after which training stops
+    :param started: the wall-clock time the limit counts from (the command's start)
+    :param checkpoint: the run's checkpoint callback, or None (the run then cannot be resumed)
+    """
+
+    def __init__(self, limit_s: float, started: float, checkpoint: ResumableCheckpointCallback | None) -> None:
+        super().__init__()
+        self.limit_s = float(limit_s)
+        self.started = float(started)
+        self.checkpoint = checkpoint
+        #: The steps at which the limit stopped training, or None while it has not.
+        self.stopped_at: int | None = None
+
+    def _on_step(self) -> bool:
+        return self.stopped_at is None
+
+    def _on_rollout_end(self) -> None:
+        if self.stopped_at is not None or time.time() - self.started < self.limit_s:
+            return
+        self.stopped_at = int(self.num_timesteps)
+        if self.checkpoint is not None and self.checkpoint._last_checkpoint != self.stopped_at:
+            self.checkpoint.save_checkpoint()
+        steps = f"{self.stopped_at:,} step{'s' if self.stopped_at != 1 else ''}"
+        saved = "checkpoint saved, " if self.checkpoint is not None else ""
+        print(f"sb3-dsr: the time limit ({self.limit_s / 60:.3g} min) has passed at {steps}: {saved}training stops")

@@ -22,7 +22,9 @@ can stand in for rl-zoo3's everywhere. For ours:
 * the run file (:mod:`sb3_dsr.zoo.runs`) records how to resume the run; a :class:`Launch` with a
   ``resume`` point continues a killed run to the same total number of timesteps (:func:`resume` builds it
   from the run file);
-* a :class:`Launch` with ``summary=True`` ends the run with :func:`sb3_dsr.zoo.summary.summarize_run`;
+* a :class:`Launch` with ``summary=True`` ends the run with :func:`sb3_dsr.zoo.summary.summarize_run`, and
+  one with ``time_limit_s`` stops training once that many seconds have passed since the launch, after a
+  checkpoint (:class:`~sb3_dsr.zoo.callbacks.TimeLimitCallback`), so that :func:`resume` can finish it;
 * ``-optimize``: each trial's sampler (:mod:`sb3_dsr.zoo.samplers`) learns the training env's episode length
   (recorded as the trial's ``episode_steps`` attribute) and the YAML's ``dsr_kwargs``.
 
@@ -123,11 +125,14 @@ class Launch:
         an explicit ``--eval-freq`` / ``--eval-episodes`` from rl-zoo3's defaults
     :param resume: continue this checkpoint instead of starting a new run
     :param summary: end with :func:`sb3_dsr.zoo.summary.summarize_run` (evaluation, curve, video, commands)
+    :param time_limit_s: stop training once this many seconds have passed since the launch (``None``: train
+        all the planned steps)
     """
 
     argv: tuple[str, ...] | None = None
     resume: ResumePoint | None = None
     summary: bool = False
+    time_limit_s: float | None = None
 
     @classmethod
     def from_command_line(cls, args: Any, algo: str, argv: Sequence[str] | None = None) -> Launch:
@@ -156,6 +161,7 @@ class RunSettings:
     eval_seed: int | None = None  # base of the evaluation reset seeds; None: rl-zoo3's unseeded evaluations
     episode_steps: int | None = None  # of the training env, for -optimize's samplers (None: not known)
     started: float = field(default_factory=time.time)
+    time_limit: Any = None  # the run's TimeLimitCallback, if the launch has a time limit
 
 
 class DSRExperimentManager(ExperimentManager):
@@ -279,7 +285,12 @@ class DSRExperimentManager(ExperimentManager):
         """Swap rl-zoo3's EvalCallback and CheckpointCallback for the atomic, resumable ones."""
         from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
 
-        from sb3_dsr.zoo.callbacks import AtomicEvalCallback, ResumableCheckpointCallback, load_metrics_function
+        from sb3_dsr.zoo.callbacks import (
+            AtomicEvalCallback,
+            ResumableCheckpointCallback,
+            TimeLimitCallback,
+            load_metrics_function,
+        )
 
         assert self.sb3_dsr is not None
         metrics = self.sb3_dsr.yaml_extras.get("eval_metrics")
@@ -322,6 +333,11 @@ class DSRExperimentManager(ExperimentManager):
                     eval_callback=eval_callback,
                     verbose=callback.verbose,
                 )
+        limit = self.sb3_dsr.launch.time_limit_s
+        if limit is not None:
+            checkpoint = next((c for c in callbacks if isinstance(c, ResumableCheckpointCallback)), None)
+            self.sb3_dsr.time_limit = TimeLimitCallback(limit, self.sb3_dsr.started, checkpoint)
+            callbacks.append(self.sb3_dsr.time_limit)
         resume = self.sb3_dsr.launch.resume
         if resume is not None:
             for callback in callbacks:
@@ -410,7 +426,22 @@ class DSRExperimentManager(ExperimentManager):
     def save_trained_model(self, model: Any) -> None:
         """rl-zoo3's; then the end-of-run summary when the launch asks for it."""
         super().save_trained_model(model)
-        if self.sb3_dsr is not None and self.sb3_dsr.launch.summary:
+        if self.sb3_dsr is None:
+            return
+        limit = self.sb3_dsr.time_limit
+        limit_note = None
+        if limit is not None and limit.stopped_at is not None:
+            minutes = f"{limit.limit_s / 60:.3g} min"
+            limit_note = (
+                f"training stopped at the time limit ({minutes}); to train all {int(self.n_timesteps):,} steps: "
+                f"python -m sb3_dsr.zoo resume {self.save_path} (from its checkpoint at {limit.stopped_at:,} steps)"
+                if limit.checkpoint is not None
+                else f"training stopped at the time limit ({minutes}); without --save-freq there is no checkpoint "
+                "to resume from"
+            )
+            if not self.sb3_dsr.launch.summary:
+                print(f"sb3-dsr: {limit_note}")
+        if self.sb3_dsr.launch.summary:
             from sb3_dsr.zoo.summary import summarize_run
 
             summarize_run(
@@ -418,6 +449,7 @@ class DSRExperimentManager(ExperimentManager):
                 model=model,
                 log_folder=self.log_folder,
                 seconds=time.time() - self.sb3_dsr.started,
+                notes=[limit_note] if limit_note else (),
             )
 
     def _record_run(self, run: dict[str, Any] | None, model: Any = None) -> None:
@@ -516,7 +548,9 @@ def run_rl_zoo3(command: str, argv: Sequence[str], launch: Launch | None = None)
             module.ExperimentManager = saved_manager
 
 
-def resume(run_dir: str | os.PathLike, extra_args: list[str] | tuple[str, ...] = ()) -> None:
+def resume(
+    run_dir: str | os.PathLike, extra_args: list[str] | tuple[str, ...] = (), time_limit_s: float | None = None
+) -> None:
     """Continue the rl-zoo3 run in ``run_dir`` from its last committed checkpoint, in the same directory.
 
     The run is started again with the command line it was started with (from the run file,
@@ -526,6 +560,7 @@ def resume(run_dir: str | os.PathLike, extra_args: list[str] | tuple[str, ...] =
 
     :param run_dir: the rl-zoo3 run directory
     :param extra_args: appended to the command line (e.g. ``["--device", "cpu"]``)
+    :param time_limit_s: stop again once this many seconds have passed (``None``: train to the total)
     """
     from sb3_dsr.zoo.callbacks import latest_checkpoint
 
@@ -554,7 +589,12 @@ def resume(run_dir: str | os.PathLike, extra_args: list[str] | tuple[str, ...] =
             "resolved there. Recreate that folder (or start the run again)."
         )
     argv = [*run["argv"], "--seed", str(run["seed"]), "-n", str(run["n_timesteps"]), *extra_args]
-    launch = Launch(argv=tuple(argv), resume=ResumePoint(run_dir, checkpoint), summary=bool(run.get("summary")))
+    launch = Launch(
+        argv=tuple(argv),
+        resume=ResumePoint(run_dir, checkpoint),
+        summary=bool(run.get("summary")),
+        time_limit_s=time_limit_s,
+    )
     os.chdir(run["cwd"])
     run_rl_zoo3("train", argv, launch)
 

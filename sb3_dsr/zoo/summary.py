@@ -21,6 +21,7 @@ import inspect
 import math
 import shlex
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
@@ -48,7 +49,7 @@ class RunSummary:
     :param conditions: per further evaluation condition (``evaluations_<name>.npz``), its last evaluation as
         ``final``
     :param files: the files written, by role (``"curve"``, ``"video"``, ``"summary"``)
-    :param notes: why something was not written
+    :param notes: why training stopped early, why something was not written
     :param text: the printed summary
     """
 
@@ -154,7 +155,8 @@ def _plot(
     axis.set_ylabel("episode return")
     axis.set_title(title, fontsize=10)
     axis.grid(alpha=0.3)
-    axis.legend(fontsize=8)
+    if training is not None or evaluations is not None:  # a run stopped before its first episode has neither
+        axis.legend(fontsize=8)
     figure.tight_layout()
     with atomic_path(path, ".png") as tmp:
         figure.savefig(tmp, format="png")
@@ -226,6 +228,7 @@ def summarize_run(
     seconds: float | None = None,
     video_steps: int = 100,
     out: TextIO | None = None,
+    notes: Sequence[str] = (),
 ) -> RunSummary:
     """Write the learning curve, the video and ``summary.txt`` of a finished run, and print the summary.
 
@@ -235,10 +238,11 @@ def summarize_run(
     :param seconds: the wall time of the run, if known
     :param video_steps: agent steps in the video (0: no video)
     :param out: where to print (default: standard output)
+    :param notes: printed first among the notes (e.g. why training stopped early)
     """
     run_dir = Path(run_dir)
     run = read_run_file(run_dir)
-    summary = RunSummary(run_dir)
+    summary = RunSummary(run_dir, notes=list(notes))
     repeat = int((run.get("env_kwargs") or {}).get("action_repeat", 1) or 1)
     evaluations = _evaluations(run_dir)
     where = _differences(run)
@@ -248,8 +252,10 @@ def summarize_run(
         summary.final = _last_evaluation(timesteps, results)
         best = int(np.argmax(means))
         summary.best = (int(timesteps[best]), float(means[best]))
-    else:
+    elif not notes:
         summary.notes.append("no evaluation was run (--eval-freq -1?): no evaluation return to report")
+    else:
+        summary.notes.append("no evaluation was run before training stopped: no evaluation return to report")
     summary.conditions = _condition_evaluations(run_dir)
 
     try:
@@ -313,7 +319,8 @@ def _format(
     lines = [
         "",
         "=" * 30 + " sb3-dsr: run finished " + "=" * 30,
-        f"{run['algo']} on {run['env']}: {steps:,} agent steps{frames}{took}{stopped}{on_threads}",
+        f"{run['algo']} on {run['env']}: {steps:,} agent step{'s' if steps != 1 else ''}{frames}{took}{stopped}"
+        f"{on_threads}",
     ]
     if summary.final is not None and summary.best is not None:
         step, mean, std, episodes = summary.final

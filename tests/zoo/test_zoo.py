@@ -69,6 +69,9 @@ def trained(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
     for algo, (module, *command) in ENTRY.items():
         args = [*command, "--algo", algo, "--env", ENV_ID, "-n", str(N_STEPS), "--seed", "3", "-f", "logs", *TINY]
         processes[algo] = start(module, *args, cwd=root)
+    # make train's time limit, reached before the first step: training stops at the first rollout end.
+    limited = ["train", "--time-limit", "0.001", "--algo", "drq", "--env", ENV_ID, "-n", str(N_STEPS), "-f", "limited"]
+    processes["limited"] = start("sb3_dsr.zoo", *limited, "--save-freq", "100", *TINY, cwd=root)
     return {"root": root, **{algo: finish(process) for algo, process in processes.items()}}
 
 
@@ -386,6 +389,46 @@ def test_resume_of_a_finished_run_says_it_is_complete_and_changes_nothing(traine
     assert f"is complete ({N_STEPS} of {N_STEPS} steps)" in printed and "nothing changed" in printed
     assert f"python -m sb3_dsr.zoo summary {directory}" in printed
     assert {path: path.stat().st_mtime_ns for path in directory.rglob("*")} == before  # no file written
+
+
+def test_time_limit_stops_training_after_a_checkpoint_and_the_summary_says_how_to_finish(trained):
+    from sb3_dsr.zoo.callbacks import latest_checkpoint
+
+    directory = trained["root"] / "limited" / "drq" / f"{ENV_ID}_1"
+    output = trained["limited"]
+    assert "sb3-dsr: the time limit (0.001 min) has passed at 1 step: checkpoint saved, training stops" in output
+    checkpoint = latest_checkpoint(directory)  # what resume continues from, whole
+    assert checkpoint is not None and checkpoint.num_timesteps == 1 and not checkpoint.missing_files()
+    with zipfile.ZipFile(directory / f"{ENV_ID}.zip") as archive:  # saved as after a finished run, which SB3
+        assert json.loads(archive.read("data"))["num_timesteps"] == 2  # ends in the step after the checkpoint
+    assert "2 agent steps (16 frames)" in output and f"(stopped early: {N_STEPS} were planned)" in output
+    assert f"to train all {N_STEPS} steps: python -m sb3_dsr.zoo resume limited/drq/{ENV_ID}_1 (from its " in output
+    assert "checkpoint at 1 steps)" in output
+    assert "no evaluation was run before training stopped" in output
+    run = json.loads((directory / zoo.RUN_FILE).read_text())
+    assert "--time-limit" not in run["argv"]  # resume trains to the planned total
+
+
+@pytest.mark.skipif(shutil.which("make") is None, reason="needs make")
+def test_make_train_stops_at_its_time_limit_unless_it_is_emptied():
+    def command(*variables: str) -> str:
+        made = subprocess.run(["make", "-n", "train", "STAMP=Makefile", "THREADS=1", *variables], cwd=ROOT,
+                              capture_output=True, text=True, check=True)  # fmt: skip
+        return made.stdout
+
+    assert "--time-limit 9 " in command() and "--save-freq 1000" in command()  # a checkpoint to resume from
+    assert "--time-limit" not in command("TIME_LIMIT=")
+
+
+@pytest.mark.parametrize("value", ["0", "-3", "nine", None])
+def test_time_limit_refuses_what_is_not_a_positive_number_of_minutes(value, capsys):
+    from sb3_dsr.zoo.cli import main
+
+    with pytest.raises(SystemExit) as stop:
+        main(["train", "--time-limit", *([] if value is None else [value])])
+    assert stop.value.code == 2
+    expected = "needs the minutes after it" if value is None else "give the minutes as a positive number"
+    assert expected in capsys.readouterr().err
 
 
 @pytest.mark.slow
