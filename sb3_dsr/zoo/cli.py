@@ -131,6 +131,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             rest, time_limit_s = _pop_time_limit(rest)
         except ValueError as error:
             parser.error(str(error))
+        if time_limit_s is not None and {"-optimize", "--optimize-hyperparameters"} & set(rest):
+            parser.error(f"{TIME_LIMIT} stops a training run, not a hyperparameter search: bound -optimize with "
+                         "--n-trials and --n-timesteps instead")  # fmt: skip
     if command in ("resume", "summary"):
         if not rest or rest[0].startswith("-"):
             parser.error(f"{command} needs the run directory: python -m sb3_dsr.zoo {command} RUN_DIR")

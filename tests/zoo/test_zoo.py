@@ -420,15 +420,22 @@ def test_make_train_stops_at_its_time_limit_unless_it_is_emptied():
     assert "--time-limit" not in command("TIME_LIMIT=")
 
 
-@pytest.mark.parametrize("value", ["0", "-3", "nine", None])
-def test_time_limit_refuses_what_is_not_a_positive_number_of_minutes(value, capsys):
+@pytest.mark.parametrize(
+    ("args", "expected"),
+    [
+        (["0"], "give the minutes as a positive number"),
+        (["-3"], "give the minutes as a positive number"),
+        (["nine"], "give the minutes as a positive number"),
+        ([], "needs the minutes after it"),
+        (["9", "-optimize"], "bound -optimize with --n-trials and --n-timesteps instead"),
+    ],
+)
+def test_time_limit_refuses_what_is_not_a_positive_number_of_minutes_of_training(args, expected, capsys):
     from sb3_dsr.zoo.cli import main
 
     with pytest.raises(SystemExit) as stop:
-        main(["train", "--time-limit", *([] if value is None else [value])])
-    assert stop.value.code == 2
-    expected = "needs the minutes after it" if value is None else "give the minutes as a positive number"
-    assert expected in capsys.readouterr().err
+        main(["train", "--time-limit", *args])
+    assert stop.value.code == 2 and expected in capsys.readouterr().err
 
 
 @pytest.mark.slow
