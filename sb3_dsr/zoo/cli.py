@@ -11,8 +11,9 @@
     python -m sb3_dsr.zoo uninstall-hook
 
 ``ARGS`` are rl-zoo3's own arguments. ``--time-limit MIN`` stops training once MIN minutes have passed since
-the command started, after a checkpoint (with ``--save-freq``): ``resume`` finishes the run later. These commands need no start-up hook: they register the algorithms and
-environments themselves (:func:`sb3_dsr.zoo.experiment.run_rl_zoo3`).
+the command started, after a checkpoint (with ``--save-freq``): ``resume`` finishes the run later. These commands
+need no start-up hook: they register the algorithms and environments themselves
+(:func:`sb3_dsr.zoo.experiment.run_rl_zoo3`).
 """
 
 from __future__ import annotations
