@@ -452,6 +452,12 @@ class ResumableCheckpointCallback(CheckpointCallback):
             self.save_checkpoint()
             self._last_checkpoint = int(self.num_timesteps)
 
+    def checkpoint_now(self) -> None:
+        """Commit a checkpoint at the current step, unless one was committed there already (a rollout end)."""
+        if int(self.num_timesteps) != self._last_checkpoint:
+            self.save_checkpoint()
+            self._last_checkpoint = int(self.num_timesteps)
+
     def save_checkpoint(self) -> Checkpoint:
         """Write one checkpoint now and commit it."""
         run_dir = Path(self.save_path)
@@ -524,8 +530,8 @@ class TimeLimitCallback(BaseCallback):
         if self.stopped_at is not None or time.time() - self.started < self.limit_s:
             return
         self.stopped_at = int(self.num_timesteps)
-        if self.checkpoint is not None and self.checkpoint._last_checkpoint != self.stopped_at:
-            self.checkpoint.save_checkpoint()
+        if self.checkpoint is not None:
+            self.checkpoint.checkpoint_now()
         steps = f"{self.stopped_at:,} step{'s' if self.stopped_at != 1 else ''}"
         saved = "checkpoint saved, " if self.checkpoint is not None else ""
         print(f"sb3-dsr: the time limit ({self.limit_s / 60:.3g} min) has passed at {steps}: {saved}training stops")

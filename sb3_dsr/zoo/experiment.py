@@ -50,7 +50,7 @@ import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 from sb3_dsr.extras import require_extra
 
@@ -73,6 +73,9 @@ from sb3_dsr.zoo.registration import (
     register_envs,
 )
 from sb3_dsr.zoo.runs import ResumeError, ResumePoint, prepare_for_resume, read_run_file, write_run_file
+
+if TYPE_CHECKING:
+    from sb3_dsr.zoo.callbacks import TimeLimitCallback
 
 __all__ = ["ENTRY_POINTS", "YAML_EXTRAS", "DSRExperimentManager", "Launch", "resume", "run_rl_zoo3"]
 
@@ -161,7 +164,7 @@ class RunSettings:
     eval_seed: int | None = None  # base of the evaluation reset seeds; None: rl-zoo3's unseeded evaluations
     episode_steps: int | None = None  # of the training env, for -optimize's samplers (None: not known)
     started: float = field(default_factory=time.time)
-    time_limit: Any = None  # the run's TimeLimitCallback, if the launch has a time limit
+    time_limit: TimeLimitCallback | None = None  # the run's, if the launch has a time limit
 
 
 class DSRExperimentManager(ExperimentManager):
@@ -431,13 +434,11 @@ class DSRExperimentManager(ExperimentManager):
         limit = self.sb3_dsr.time_limit
         limit_note = None
         if limit is not None and limit.stopped_at is not None:
-            minutes = f"{limit.limit_s / 60:.3g} min"
-            limit_note = (
-                f"training stopped at the time limit ({minutes}); to train all {int(self.n_timesteps):,} steps: "
-                f"python -m sb3_dsr.zoo resume {self.save_path} (from its checkpoint at {limit.stopped_at:,} steps)"
+            limit_note = f"training stopped at the time limit ({limit.limit_s / 60:.3g} min); " + (
+                f"to train all {int(self.n_timesteps):,} steps: python -m sb3_dsr.zoo resume {self.save_path} "
+                f"(from its checkpoint at {limit.stopped_at:,} steps)"
                 if limit.checkpoint is not None
-                else f"training stopped at the time limit ({minutes}); without --save-freq there is no checkpoint "
-                "to resume from"
+                else "without --save-freq there is no checkpoint to resume from"
             )
             if not self.sb3_dsr.launch.summary:
                 print(f"sb3-dsr: {limit_note}")

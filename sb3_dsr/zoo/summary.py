@@ -244,6 +244,8 @@ def summarize_run(
     run = read_run_file(run_dir)
     summary = RunSummary(run_dir, notes=list(notes))
     repeat = int((run.get("env_kwargs") or {}).get("action_repeat", 1) or 1)
+    trained = int(model.num_timesteps) if model is not None else _saved_timesteps(run_dir / f"{run['env']}.zip")
+    stopped_early = trained is not None and trained < int(run.get("n_timesteps", 0))
     evaluations = _evaluations(run_dir)
     where = _differences(run)
     if evaluations is not None:
@@ -252,10 +254,10 @@ def summarize_run(
         summary.final = _last_evaluation(timesteps, results)
         best = int(np.argmax(means))
         summary.best = (int(timesteps[best]), float(means[best]))
-    elif not notes:
-        summary.notes.append("no evaluation was run (--eval-freq -1?): no evaluation return to report")
-    else:
+    elif stopped_early:
         summary.notes.append("no evaluation was run before training stopped: no evaluation return to report")
+    else:
+        summary.notes.append("no evaluation was run (--eval-freq -1?): no evaluation return to report")
     summary.conditions = _condition_evaluations(run_dir)
 
     try:
@@ -279,7 +281,6 @@ def summarize_run(
         except Exception as error:  # rendering is optional: report it, keep the run
             summary.notes.append(f"no video: {type(error).__name__}: {error}")
 
-    trained = int(model.num_timesteps) if model is not None else _saved_timesteps(run_dir / f"{run['env']}.zip")
     summary.text = _format(summary, run, log_folder, seconds, repeat, where, trained)
     summary.files["summary"] = run_dir / SUMMARY_FILE
     write_text_atomic(summary.files["summary"], summary.text)
