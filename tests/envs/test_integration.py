@@ -12,7 +12,12 @@ from sb3_dsr import DrQ, DrQDSR
 
 th.set_num_threads(1)
 
-TINY = dict(buffer_size=1000, batch_size=8, learning_starts=100, policy_kwargs=dict(net_arch=[64, 64]))
+TINY = dict(
+    buffer_size=1000,
+    batch_size=8,
+    learning_starts=100,
+    policy_kwargs=dict(net_arch=[64, 64], encoder_kwargs=dict(n_filters=8)),
+)
 
 
 @pytest.mark.slow

@@ -311,7 +311,12 @@ def test_curl_learns_point_mass():
     learn_point_mass(CURL)
 
 
-TINY = dict(buffer_size=1000, batch_size=8, learning_starts=100, policy_kwargs=dict(net_arch=[64, 64]))
+TINY = dict(
+    buffer_size=1000,
+    batch_size=8,
+    learning_starts=100,
+    policy_kwargs=dict(net_arch=[64, 64], encoder_kwargs=dict(n_filters=8)),
+)
 
 
 @pytest.mark.slow

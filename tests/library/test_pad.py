@@ -489,7 +489,11 @@ def test_pad_learns_point_mass():
 
 
 TINY = dict(
-    buffer_size=1000, batch_size=8, learning_starts=100, policy_kwargs=dict(net_arch=[64, 64]), ss_net_arch=[64]
+    buffer_size=1000,
+    batch_size=8,
+    learning_starts=100,
+    policy_kwargs=dict(net_arch=[64, 64], encoder_kwargs=dict(n_filters=8)),
+    ss_net_arch=[64],
 )
 
 

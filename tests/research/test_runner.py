@@ -35,7 +35,7 @@ ENV_ID = "DistractingDMC-reacher-easy-v0"
 TINY = (
     "--env-kwargs", "action_repeat:8", "size:48",
     "-params", "batch_size:16", "buffer_size:1000", "learning_starts:100",
-    "policy_kwargs:dict(net_arch=[32, 32], features_dim=16)",
+    "policy_kwargs:dict(net_arch=[32, 32], features_dim=16, encoder_kwargs=dict(n_filters=8))",
     "--eval-freq", "100", "--eval-episodes", "1",
 )  # fmt: skip
 N, SAVE_FREQ = 400, 100

@@ -43,7 +43,7 @@ EVAL_FREQ = 150
 TINY = [
     "--env-kwargs", "action_repeat:8", "size:48",
     "-params", "batch_size:16", "buffer_size:1000", "learning_starts:100",
-    "policy_kwargs:dict(net_arch=[32, 32], features_dim=16)",
+    "policy_kwargs:dict(net_arch=[32, 32], features_dim=16, encoder_kwargs=dict(n_filters=8))",
     "--eval-freq", str(EVAL_FREQ), "--eval-episodes", "1", "--num-threads", "1",
 ]  # fmt: skip
 HOOK_MISSING = (
@@ -412,8 +412,11 @@ def test_time_limit_stops_training_after_a_checkpoint_and_the_summary_says_how_t
 @pytest.mark.skipif(shutil.which("make") is None, reason="needs make")
 def test_make_train_stops_at_its_time_limit_unless_it_is_emptied():
     def command(*variables: str) -> str:
-        made = subprocess.run(["make", "-n", "train", "STAMP=Makefile", "THREADS=1", *variables], cwd=ROOT,
-                              capture_output=True, text=True, check=True)  # fmt: skip
+        # -o: the install stamp counts as up to date, so that nothing is installed (a stamp that names a makefile
+        # would be remade even under -n, reinstalling the venv in the middle of the suite).
+        stamp = ".venv/.installed-stamp"
+        made = subprocess.run(["make", "-n", "train", f"STAMP={stamp}", "-o", stamp, "THREADS=1", *variables],
+                              cwd=ROOT, capture_output=True, text=True, check=True)  # fmt: skip
         return made.stdout
 
     assert "--time-limit 9 " in command() and "--save-freq 1000" in command()  # a checkpoint to resume from

@@ -30,7 +30,7 @@ ENV_ID = "DistractingDMC-reacher-easy-v0"
 EPISODE_STEPS = 1000 // 8
 N_STEPS = 300
 TINY_ENV = ["--env-kwargs", "action_repeat:8", "size:48", "--eval-episodes", "1", "--num-threads", "1"]
-TINY_NET = "policy_kwargs:dict(net_arch=[32, 32], features_dim=16)"
+TINY_NET = "policy_kwargs:dict(net_arch=[32, 32], features_dim=16, encoder_kwargs=dict(n_filters=8))"
 
 
 def run(module: str, *args: str, cwd: Path, timeout: float = 300) -> str:
