@@ -450,16 +450,14 @@ class ResumableCheckpointCallback(CheckpointCallback):
         interval = self.save_freq * self.model.n_envs
         if self.num_timesteps // interval > self._last_checkpoint // interval:
             self.save_checkpoint()
-            self._last_checkpoint = int(self.num_timesteps)
 
     def checkpoint_now(self) -> None:
         """Commit a checkpoint at the current step, unless one was committed there already (a rollout end)."""
         if int(self.num_timesteps) != self._last_checkpoint:
             self.save_checkpoint()
-            self._last_checkpoint = int(self.num_timesteps)
 
     def save_checkpoint(self) -> Checkpoint:
-        """Write one checkpoint now and commit it."""
+        """Write one checkpoint now and commit it (the step it was committed at is the last checkpoint's)."""
         run_dir = Path(self.save_path)
         steps = int(self.num_timesteps)
         model_path = Path(self._checkpoint_path(extension="zip"))
@@ -488,6 +486,7 @@ class ResumableCheckpointCallback(CheckpointCallback):
             "eval_state": eval_state,
         }
         write_json_atomic(run_dir / CHECKPOINT_MANIFEST, manifest)
+        self._last_checkpoint = steps
         self._prune(run_dir, steps)
         if self.verbose >= 2:
             print(f"Checkpoint at {steps} steps committed in {run_dir / CHECKPOINT_MANIFEST}")
