@@ -1,5 +1,5 @@
 """rl-zoo3 and sb3-dsr commands run as a user runs them: ``python -m MODULE ...`` in a child process, headless, one
-torch thread, its output kept for the assertion message. Shared by the zoo layer's test files."""
+torch thread, its output kept for the assertion message. Shared by the test files that start such commands."""
 
 from __future__ import annotations
 
@@ -7,6 +7,10 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+
+#: The networks of every tiny rl-zoo3 run of the tests (``-params`` value): what they check (files, resumes,
+#: evaluations, shapes) does not depend on the encoder's width, and 8 filters cost a fraction of the default 32.
+TINY_NET = "policy_kwargs:dict(net_arch=[32, 32], features_dim=16, encoder_kwargs=dict(n_filters=8))"
 
 
 def child_env(**extra: str) -> dict[str, str]:

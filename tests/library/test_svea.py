@@ -22,6 +22,7 @@ from sb3_dsr.common.checks import TrainStats
 from sb3_dsr.extras import MissingExtraError
 from sb3_dsr.svea.augmentations import FootageOverlay, RandomConvolution, overlay, random_conv
 from sb3_dsr.svea.losses import svea_critic_loss
+from tests.subprocesses import TINY_NET
 from tests.toy_env import PixelPointMassEnv
 
 try:
@@ -372,7 +373,7 @@ def test_rl_zoo3_trains_svea_on_walker_walk(tmp_path):
         sys.executable, "-m", "rl_zoo3.train", "--algo", "svea", "--env", env_id, "-n", "300", "--seed", "1",
         "-f", "logs", "--env-kwargs", "size:48",
         "-params", "batch_size:16", "buffer_size:1000", "learning_starts:100",
-        "policy_kwargs:dict(net_arch=[32, 32], features_dim=16, encoder_kwargs=dict(n_filters=8))",
+        TINY_NET,
         "--eval-freq", "300", "--eval-episodes", "1", "--num-threads", "1",
     ]  # fmt: skip
     env = {"OMP_NUM_THREADS": "1", "MUJOCO_GL": "egl", "PYOPENGL_PLATFORM": "egl"}

@@ -65,6 +65,7 @@ from sb3_dsr.analysis.tsne import (
 )
 from sb3_dsr.analysis.tsne import main as tsne_main
 from sb3_dsr.drq.policies import resolve_autocast_dtype
+from tests.subprocesses import TINY_NET
 
 th.set_num_threads(1)
 ENV_ID = "DistractingDMC-reacher-easy-v0"
@@ -384,7 +385,7 @@ def zoo_run(tmp_path_factory) -> Path:
         sys.executable, "-m", "rl_zoo3.train", "--algo", "drq", "--env", ENV_ID, "-n", "150", "--seed", "0",
         "-f", "logs", "--env-kwargs", "action_repeat:8", "size:48",
         "-params", "batch_size:16", "buffer_size:1000", "learning_starts:100",
-        "policy_kwargs:dict(net_arch=[32, 32], features_dim=16, encoder_kwargs=dict(n_filters=8))", "--eval-freq", "-1", "--num-threads", "1",
+        TINY_NET, "--eval-freq", "-1", "--num-threads", "1",
     ]  # fmt: skip
     environment = {**os.environ, "OMP_NUM_THREADS": "1", "MUJOCO_GL": "egl", "PYOPENGL_PLATFORM": "egl"}
     done = subprocess.run(command, cwd=root, env=environment, capture_output=True, text=True, timeout=300)

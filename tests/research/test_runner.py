@@ -29,13 +29,14 @@ from sb3_dsr.experiments.grids import RunSpec, grid, select
 from sb3_dsr.zoo import provenance
 from sb3_dsr.zoo.callbacks import CHECKPOINT_MANIFEST, ResumableCheckpointCallback, latest_checkpoint
 from sb3_dsr.zoo.conditions import DEFAULT_EVAL_SEED
+from tests.subprocesses import TINY_NET
 
 th.set_num_threads(1)
 ENV_ID = "DistractingDMC-reacher-easy-v0"
 TINY = (
     "--env-kwargs", "action_repeat:8", "size:48",
     "-params", "batch_size:16", "buffer_size:1000", "learning_starts:100",
-    "policy_kwargs:dict(net_arch=[32, 32], features_dim=16, encoder_kwargs=dict(n_filters=8))",
+    TINY_NET,
     "--eval-freq", "100", "--eval-episodes", "1",
 )  # fmt: skip
 N, SAVE_FREQ = 400, 100

@@ -31,7 +31,7 @@ import envs
 from sb3_dsr import CURL, PAD, SVEA, DrQ, DrQDSR, DSRConfig, SequenceReplayBuffer, zoo
 from sb3_dsr.zoo import hook
 from sb3_dsr.zoo.experiment import DSRExperimentManager, Launch
-from tests.subprocesses import child_env, finish, start
+from tests.subprocesses import TINY_NET, child_env, finish, start
 from tests.toy_env import PixelPointMassEnv
 
 th.set_num_threads(1)
@@ -43,7 +43,7 @@ EVAL_FREQ = 150
 TINY = [
     "--env-kwargs", "action_repeat:8", "size:48",
     "-params", "batch_size:16", "buffer_size:1000", "learning_starts:100",
-    "policy_kwargs:dict(net_arch=[32, 32], features_dim=16, encoder_kwargs=dict(n_filters=8))",
+    TINY_NET,
     "--eval-freq", str(EVAL_FREQ), "--eval-episodes", "1", "--num-threads", "1",
 ]  # fmt: skip
 HOOK_MISSING = (

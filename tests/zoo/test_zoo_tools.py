@@ -24,13 +24,12 @@ import envs  # noqa: F401  (registers the IDs)
 from sb3_dsr import DSRConfig
 from sb3_dsr.zoo import ALGORITHMS
 from sb3_dsr.zoo.samplers import CONVERTERS, SAMPLERS, SEARCH_SPACE, SEQ_LEN_MAX, SPACES, search_context
-from tests.subprocesses import child_env, finish, start
+from tests.subprocesses import TINY_NET, child_env, finish, start
 
 ENV_ID = "DistractingDMC-reacher-easy-v0"
 EPISODE_STEPS = 1000 // 8
 N_STEPS = 300
 TINY_ENV = ["--env-kwargs", "action_repeat:8", "size:48", "--eval-episodes", "1", "--num-threads", "1"]
-TINY_NET = "policy_kwargs:dict(net_arch=[32, 32], features_dim=16, encoder_kwargs=dict(n_filters=8))"
 
 
 def run(module: str, *args: str, cwd: Path, timeout: float = 300) -> str:
