@@ -37,6 +37,7 @@ from envs.driving_distractions import (
 )
 from envs.driving_reference import IDMMobilDriver, constant_throttle, idle
 from tests.footage import clips
+from tests.subprocesses import zoo_train_here
 
 ROOT = Path(__file__).resolve().parents[2]
 SETTINGS = [None, "train", "test"]
@@ -686,9 +687,9 @@ def test_periodic_noise_is_smooth_across_its_wrap():
 
 
 @pytest.mark.slow
-def test_every_algorithm_trains_through_rl_zoo3(tmp_path):
-    """``python -m rl_zoo3.train`` for DrQ, DrQDSR, CURL and PAD, side by side, at a tiny budget (small frames and
-    nets)."""
+def test_every_algorithm_trains_through_rl_zoo3(tmp_path, monkeypatch):
+    """``python -m rl_zoo3.train`` for DrQ, DrQDSR, CURL and PAD at a tiny budget (small frames and nets): DrQDSR's
+    as typed, in a child process, and meanwhile the other three through rl-zoo3's ``train()`` in this one."""
     tiny = [
         "--env", "DrivingDistracted-v0", "-n", "48", "--seed", "0", "-f", "logs",
         "--env-kwargs", "frame_height:24", "frame_width:72", "max_episode_steps:24", f"num_videos:{num_videos('test')}",
@@ -701,20 +702,19 @@ def test_every_algorithm_trains_through_rl_zoo3(tmp_path):
         "OMP_NUM_THREADS": "1",
         "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
     }
-    runs = {
-        algo: subprocess.Popen(
-            [sys.executable, "-m", "rl_zoo3.train", "--algo", algo, *tiny],
-            cwd=tmp_path,
-            env=env,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-        )
-        for algo in ("drq", "drq_dsr", "curl", "pad")
-    }
-    for algo, process in runs.items():
-        output, _ = process.communicate(timeout=600)
-        assert process.returncode == 0, f"{algo} failed:\n{output[-4000:]}"
+    process = subprocess.Popen(
+        [sys.executable, "-m", "rl_zoo3.train", "--algo", "drq_dsr", *tiny],
+        cwd=tmp_path,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    for algo in ("drq", "curl", "pad"):
+        zoo_train_here("--algo", algo, *tiny, cwd=tmp_path, monkeypatch=monkeypatch)
+    output, _ = process.communicate(timeout=600)
+    assert process.returncode == 0, f"drq_dsr failed:\n{output[-4000:]}"
+    for algo in ("drq", "drq_dsr", "curl", "pad"):
         run = tmp_path / "logs" / algo / "DrivingDistracted-v0_1"
         with np.load(run / "evaluations.npz") as logged:
             assert list(logged["timesteps"]) == [48]

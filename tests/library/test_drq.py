@@ -232,16 +232,17 @@ def test_drq_learns_point_mass(precision):
 
 
 def learn_point_mass(algorithm: type, **kwargs) -> tuple[Any, Monitor, float]:
-    """Train ``algorithm`` for 1500 steps on the point mass (24x24, 20-step episodes; batch 32, 200 random steps)
-    and assert a return clearly above a random policy's (about 11 of a possible 20). ``kwargs`` go to the
-    constructor (``policy_kwargs`` defaults to two 128-unit layers). Returns the model, the evaluation env and
-    the random policy's return, for further checks."""
+    """Train ``algorithm`` for 800 steps on the point mass (24x24, 20-step episodes; batch 32, 200 random steps)
+    and assert a return clearly above a random policy's (7.6 of a possible 20). At seed 0 every algorithm reached
+    17.1-18.4; SVEA, the slowest to learn, 14.7-17.9 over seeds 0-4 (at 600 steps its seed 2 reached only 11.8,
+    so 800 it is). ``kwargs`` go to the constructor (``policy_kwargs`` defaults to two 128-unit layers). Returns
+    the model, the evaluation env and the random policy's return, for further checks."""
     env = Monitor(PixelPointMassEnv(size=24, episode_steps=20))
     kwargs = {"policy_kwargs": dict(net_arch=[128, 128]), **kwargs}
     model = algorithm("CnnPolicy", env, buffer_size=5000, batch_size=32, learning_starts=200, seed=0, **kwargs)
     eval_env = Monitor(PixelPointMassEnv(size=24, episode_steps=20))
     random_return = float(np.mean([sum(_random_episode(eval_env.unwrapped, seed)) for seed in range(10)]))
-    model.learn(1500)
+    model.learn(800)
     trained_return, _ = evaluate_policy(model, eval_env, n_eval_episodes=10)
     assert trained_return > random_return + 4.0, (trained_return, random_return)
     return model, eval_env, random_return

@@ -366,12 +366,12 @@ def test_svea_learns_point_mass():
 @pytest.mark.extra("envs")
 def test_rl_zoo3_trains_svea_on_walker_walk(tmp_path):
     """``python -m rl_zoo3.train --algo svea --env DistractingDMC-walker-walk-v0 -n 300`` as typed, on 48x48
-    frames with a small batch and networks (the task's action repeat 2, the training videos and the YAML's SVEA
-    settings otherwise)."""
+    frames without shadows, with a small batch and networks (the task's action repeat 2, the training videos and
+    the YAML's SVEA settings otherwise)."""
     env_id = "DistractingDMC-walker-walk-v0"
     command = [
         sys.executable, "-m", "rl_zoo3.train", "--algo", "svea", "--env", env_id, "-n", "300", "--seed", "1",
-        "-f", "logs", "--env-kwargs", "size:48",
+        "-f", "logs", "--env-kwargs", "size:48", "shadows:False",
         "-params", "batch_size:16", "buffer_size:1000", "learning_starts:100",
         TINY_NET,
         "--eval-freq", "300", "--eval-episodes", "1", "--num-threads", "1",

@@ -29,12 +29,12 @@ from sb3_dsr.experiments.grids import RunSpec, grid, select
 from sb3_dsr.zoo import provenance
 from sb3_dsr.zoo.callbacks import CHECKPOINT_MANIFEST, ResumableCheckpointCallback, latest_checkpoint
 from sb3_dsr.zoo.conditions import DEFAULT_EVAL_SEED
-from tests.subprocesses import TINY_NET
+from tests.subprocesses import TINY_DMC_ENV, TINY_NET
 
 th.set_num_threads(1)
 ENV_ID = "DistractingDMC-reacher-easy-v0"
 TINY = (
-    "--env-kwargs", "action_repeat:8", "size:48",
+    "--env-kwargs", *TINY_DMC_ENV,
     "-params", "batch_size:16", "buffer_size:1000", "learning_starts:100",
     TINY_NET,
     "--eval-freq", "100", "--eval-episodes", "1",
@@ -43,7 +43,8 @@ N, SAVE_FREQ = 400, 100
 #: The killed and resumed run also evaluates the built-in conditions, one episode each (as the test env): in the same
 #: -params as TINY's, since a second -params would replace the first.
 CONDITIONS = "eval_conditions:dict(train=1, clean=1, dcs_hard=1)"
-TINY_CONDITIONS = (*TINY[:8], CONDITIONS, *TINY[8:])
+PARAMS_END = TINY.index("--eval-freq")
+TINY_CONDITIONS = (*TINY[:PARAMS_END], CONDITIONS, *TINY[PARAMS_END:])
 CONDITION_FILES = ("evaluations_train.npz", "evaluations_clean.npz", "evaluations_dcs_hard.npz")
 SPEC = RunSpec("drq_dsr", ENV_ID, seed=5, n_timesteps=N, save_freq=SAVE_FREQ, args=TINY_CONDITIONS)
 DRQ_SPEC = RunSpec("drq", ENV_ID, seed=5, n_timesteps=N, save_freq=SAVE_FREQ, args=TINY)
@@ -420,7 +421,7 @@ def test_a_failed_evidence_step_is_reported_with_the_run_not_raised(tmp_path):
 def test_a_variant_runs_beside_its_algorithm_in_its_own_folders_with_its_own_settings(tmp_path):
     # The two runs share algorithm, env and seed: only the variant's folder keeps rl-zoo3 from writing both into
     # one run directory, and only its -params group makes it the joint update.
-    joint_args = (*TINY[:8], "dsr_kwargs:dict(preset='paper', encoder_update='joint')", *TINY[8:])
+    joint_args = (*TINY[:PARAMS_END], "dsr_kwargs:dict(preset='paper', encoder_update='joint')", *TINY[PARAMS_END:])
     base = RunSpec("drq_dsr", ENV_ID, seed=6, n_timesteps=150, save_freq=150, args=TINY)
     joint = RunSpec("drq_dsr", ENV_ID, seed=6, n_timesteps=150, save_freq=150, args=joint_args, variant="joint")
     root, results = tmp_path / "logs", tmp_path / "results"

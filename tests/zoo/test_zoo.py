@@ -31,7 +31,7 @@ import envs
 from sb3_dsr import CURL, PAD, SVEA, DrQ, DrQDSR, DSRConfig, SequenceReplayBuffer, zoo
 from sb3_dsr.zoo import hook
 from sb3_dsr.zoo.experiment import DSRExperimentManager, Launch
-from tests.subprocesses import TINY_NET, child_env, finish, start
+from tests.subprocesses import TINY_DMC_ENV, TINY_NET, child_env, finish, start
 from tests.toy_env import PixelPointMassEnv
 
 th.set_num_threads(1)
@@ -39,9 +39,9 @@ ROOT = Path(__file__).resolve().parents[2]
 ENV_ID = "DistractingDMC-reacher-easy-v0"
 N_STEPS = 300
 EVAL_FREQ = 150
-# Tiny but real: 48x48 frames, action repeat 8 (125-step episodes), small networks and batches.
+# Tiny but real: 48x48 frames without shadows, action repeat 8 (125-step episodes), small networks and batches.
 TINY = [
-    "--env-kwargs", "action_repeat:8", "size:48",
+    "--env-kwargs", *TINY_DMC_ENV,
     "-params", "batch_size:16", "buffer_size:1000", "learning_starts:100",
     TINY_NET,
     "--eval-freq", str(EVAL_FREQ), "--eval-episodes", "1", "--num-threads", "1",
@@ -315,8 +315,8 @@ def test_both_entry_points_train_with_the_project_yaml_and_write_logs_config_and
         run = json.loads((directory / zoo.RUN_FILE).read_text())
         module, *command = ENTRY[algo]
         assert run["argv"][0] == "--algo" and run["summary"] == (module == "sb3_dsr.zoo")
-        assert run["env_kwargs"] == {"action_repeat": 8, "size": 48}
-        assert run["eval_env_kwargs"] == {"action_repeat": 8, "size": 48, "videos": "test"}  # unseen videos
+        assert run["env_kwargs"] == {"action_repeat": 8, "size": 48, "shadows": False}
+        assert run["eval_env_kwargs"] == {"action_repeat": 8, "size": 48, "shadows": False, "videos": "test"}  # unseen
         monitor = (directory / "0.monitor.csv").read_text().splitlines()
         assert len(monitor) == 2 + N_STEPS // 125  # two header lines, then one row per finished episode
         with zipfile.ZipFile(directory / f"{ENV_ID}.zip") as archive:

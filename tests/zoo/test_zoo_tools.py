@@ -1,8 +1,9 @@
 """rl-zoo3's other tools with sb3-dsr's algorithms: ``-optimize`` (our Optuna samplers) and the plot scripts.
 
-The subprocess tests run the real commands at tiny budgets on DistractingDMC-reacher-easy-v0 at 48x48 with action
-repeat 8 (125-step episodes): one ``-optimize`` study of two trials per algorithm, whose trials take a few
-gradient steps each (``learning_starts`` just under the budget), and one tiny training run that ``plot_train``
+The tests run the real commands at tiny budgets on DistractingDMC-reacher-easy-v0 at 48x48 without shadows, with
+action repeat 8 (125-step episodes): one ``-optimize`` study of two trials per algorithm, whose trials take a few
+gradient steps each (``learning_starts`` just under the budget; drq_dsr's as a child process, the other four
+through rl-zoo3's ``train()`` in the test's process), and one tiny training run that ``plot_train``
 and ``all_plots`` draw. ``make test-zoo-oldest`` runs this file again under the oldest rl-zoo3 setup.cfg allows.
 """
 
@@ -24,12 +25,12 @@ import envs  # noqa: F401  (registers the IDs)
 from sb3_dsr import DSRConfig
 from sb3_dsr.zoo import ALGORITHMS
 from sb3_dsr.zoo.samplers import CONVERTERS, SAMPLERS, SEARCH_SPACE, SEQ_LEN_MAX, SPACES, search_context
-from tests.subprocesses import TINY_NET, child_env, finish, start
+from tests.subprocesses import TINY_DMC_ENV, TINY_NET, child_env, finish, start, zoo_train_here
 
 ENV_ID = "DistractingDMC-reacher-easy-v0"
 EPISODE_STEPS = 1000 // 8
 N_STEPS = 300
-TINY_ENV = ["--env-kwargs", "action_repeat:8", "size:48", "--eval-episodes", "1", "--num-threads", "1"]
+TINY_ENV = ["--env-kwargs", *TINY_DMC_ENV, "--eval-episodes", "1", "--num-threads", "1"]
 
 
 def run(module: str, *args: str, cwd: Path, timeout: float = 300) -> str:
@@ -107,11 +108,17 @@ def test_dsr_sequence_length_is_capped_by_the_table_and_refused_for_one_step_epi
 # ------------------------------------------------------------------------------------------------ -optimize
 @pytest.mark.slow
 @pytest.mark.parametrize("algo", sorted(SPACES))
-def test_optimize_runs_two_trials_and_writes_rl_zoo3s_study_report(algo, tmp_path):
+def test_optimize_runs_two_trials_and_writes_rl_zoo3s_study_report(algo, tmp_path, monkeypatch, capsys):
+    """``python -m rl_zoo3.train -optimize`` for drq_dsr as typed; the other four run rl-zoo3's ``train()`` in this
+    process with the same command line (the same code from the hook's patches on, without a child's imports)."""
     args = ["--algo", algo, "--env", ENV_ID, "-optimize", "--n-trials", "2", "--n-timesteps", str(N_STEPS)]
     args += ["--n-jobs", "1", "--seed", "0", "-f", "logs", "--no-optim-plots", *TINY_ENV]
     args += ["-params", f"learning_starts:{N_STEPS - 10}", TINY_NET]  # ten gradient steps per trial
-    output = run("rl_zoo3.train", *args, cwd=tmp_path)
+    if algo == "drq_dsr":
+        output = run("rl_zoo3.train", *args, cwd=tmp_path)
+    else:
+        zoo_train_here(*args, cwd=tmp_path, monkeypatch=monkeypatch)
+        output = capsys.readouterr().out
     assert "Number of finished trials:  2" in output
     reports = sorted((tmp_path / "logs" / algo).glob(f"report_{ENV_ID}_2-trials-{N_STEPS}-tpe-median_*"))
     assert [path.suffix for path in reports] == [".csv", ".pkl"], reports
