@@ -37,7 +37,7 @@ from envs.driving_distractions import (
 )
 from envs.driving_reference import IDMMobilDriver, constant_throttle, idle
 from tests.footage import clips
-from tests.subprocesses import zoo_train_here
+from tests.subprocesses import finish, start, zoo_train_here
 
 ROOT = Path(__file__).resolve().parents[2]
 SETTINGS = [None, "train", "test"]
@@ -697,23 +697,11 @@ def test_every_algorithm_trains_through_rl_zoo3(tmp_path, monkeypatch):
         "policy_kwargs:dict(net_arch=[16], features_dim=8)",
         "--eval-freq", "48", "--eval-episodes", "1", "--num-threads", "1",
     ]  # fmt: skip
-    env = {
-        **os.environ,
-        "OMP_NUM_THREADS": "1",
-        "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
-    }
-    process = subprocess.Popen(
-        [sys.executable, "-m", "rl_zoo3.train", "--algo", "drq_dsr", *tiny],
-        cwd=tmp_path,
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
+    pythonpath = str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")
+    process = start("rl_zoo3.train", "--algo", "drq_dsr", *tiny, cwd=tmp_path, PYTHONPATH=pythonpath)
     for algo in ("drq", "curl", "pad"):
         zoo_train_here("--algo", algo, *tiny, cwd=tmp_path, monkeypatch=monkeypatch)
-    output, _ = process.communicate(timeout=600)
-    assert process.returncode == 0, f"drq_dsr failed:\n{output[-4000:]}"
+    finish(process, timeout=600)
     for algo in ("drq", "drq_dsr", "curl", "pad"):
         run = tmp_path / "logs" / algo / "DrivingDistracted-v0_1"
         with np.load(run / "evaluations.npz") as logged:

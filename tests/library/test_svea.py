@@ -6,9 +6,6 @@ from __future__ import annotations
 
 import copy
 import json
-import os
-import subprocess
-import sys
 import zipfile
 
 import gymnasium as gym
@@ -22,7 +19,7 @@ from sb3_dsr.common.checks import TrainStats
 from sb3_dsr.extras import MissingExtraError
 from sb3_dsr.svea.augmentations import FootageOverlay, RandomConvolution, overlay, random_conv
 from sb3_dsr.svea.losses import svea_critic_loss
-from tests.subprocesses import TINY_NET
+from tests.subprocesses import TINY_NET, finish, start
 from tests.toy_env import PixelPointMassEnv
 
 try:
@@ -370,15 +367,13 @@ def test_rl_zoo3_trains_svea_on_walker_walk(tmp_path):
     the YAML's SVEA settings otherwise)."""
     env_id = "DistractingDMC-walker-walk-v0"
     command = [
-        sys.executable, "-m", "rl_zoo3.train", "--algo", "svea", "--env", env_id, "-n", "300", "--seed", "1",
+        "--algo", "svea", "--env", env_id, "-n", "300", "--seed", "1",
         "-f", "logs", "--env-kwargs", "size:48", "shadows:False",
         "-params", "batch_size:16", "buffer_size:1000", "learning_starts:100",
         TINY_NET,
         "--eval-freq", "300", "--eval-episodes", "1", "--num-threads", "1",
     ]  # fmt: skip
-    env = {"OMP_NUM_THREADS": "1", "MUJOCO_GL": "egl", "PYOPENGL_PLATFORM": "egl"}
-    done = subprocess.run(command, cwd=tmp_path, env={**os.environ, **env}, capture_output=True, text=True, timeout=600)
-    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    finish(start("rl_zoo3.train", *command, cwd=tmp_path), timeout=600)
     run = tmp_path / "logs" / "svea" / f"{env_id}_1"
     with np.load(run / "evaluations.npz") as logged:
         assert list(logged["timesteps"]) == [300]

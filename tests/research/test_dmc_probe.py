@@ -18,8 +18,6 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
-import sys
 from contextlib import closing
 from pathlib import Path
 
@@ -65,7 +63,7 @@ from sb3_dsr.analysis.tsne import (
 )
 from sb3_dsr.analysis.tsne import main as tsne_main
 from sb3_dsr.drq.policies import resolve_autocast_dtype
-from tests.subprocesses import TINY_NET
+from tests.subprocesses import TINY_NET, finish, start
 
 th.set_num_threads(1)
 ENV_ID = "DistractingDMC-reacher-easy-v0"
@@ -382,14 +380,12 @@ def zoo_run(tmp_path_factory) -> Path:
     """DrQ trained for 150 steps through rl-zoo3 on 48x48 reacher-easy with tiny networks."""
     root = tmp_path_factory.mktemp("zoo")
     command = [
-        sys.executable, "-m", "rl_zoo3.train", "--algo", "drq", "--env", ENV_ID, "-n", "150", "--seed", "0",
+        "--algo", "drq", "--env", ENV_ID, "-n", "150", "--seed", "0",
         "-f", "logs", "--env-kwargs", "action_repeat:8", "size:48",
         "-params", "batch_size:16", "buffer_size:1000", "learning_starts:100",
         TINY_NET, "--eval-freq", "-1", "--num-threads", "1",
     ]  # fmt: skip
-    environment = {**os.environ, "OMP_NUM_THREADS": "1", "MUJOCO_GL": "egl", "PYOPENGL_PLATFORM": "egl"}
-    done = subprocess.run(command, cwd=root, env=environment, capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    finish(start("rl_zoo3.train", *command, cwd=root), timeout=300)
     return root / "logs" / "drq" / f"{ENV_ID}_1"
 
 
