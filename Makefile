@@ -163,12 +163,12 @@ evidence: $(STAMP)
 REPORT_IN ?= $(RESULTS)/$(GRID)
 REPORT_OUT ?= reports/$(GRID)
 report: $(STAMP)
-	$(if $(filter $(GRID),$(TOY_GRIDS)),$(PYTHON) -m sb3_dsr.experiments.toy_grids report $(GRID) --out $(REPORT_OUT)/report.md,$(PYTHON) -m sb3_dsr.experiments.report $(REPORT_IN) --out $(REPORT_OUT))
+	$(if $(filter $(GRID),$(TOY_GRIDS)),$(PYTHON) -m sb3_dsr.experiments.toy_grids report $(GRID) --out $(REPORT_OUT)/report.md,$(PYTHON) -m sb3_dsr.experiments.report $(REPORT_IN) --out $(REPORT_OUT) --grid $(GRID))
 # The committed report of GRID (docs/results/GRID/: report.md and its PNGs) from the committed results/GRID; run it
 # after committing a run. tests/research/test_docs.py checks that the committed report.md is what this makes.
 REPORT_DOCS_IN = $(shell $(PYTHON) -c "from sb3_dsr.experiments.grids import report_inputs; print(*report_inputs('$(GRID)'))")
 report-docs: $(STAMP)
-	$(if $(filter $(GRID),$(TOY_GRIDS)),$(PYTHON) -m sb3_dsr.experiments.toy_grids report $(GRID) --out docs/results/$(GRID)/report.md,$(PYTHON) -m sb3_dsr.experiments.report $(REPORT_DOCS_IN) --out docs/results/$(GRID))
+	$(if $(filter $(GRID),$(TOY_GRIDS)),$(PYTHON) -m sb3_dsr.experiments.toy_grids report $(GRID) --out docs/results/$(GRID)/report.md,$(PYTHON) -m sb3_dsr.experiments.report $(REPORT_DOCS_IN) --out docs/results/$(GRID) --grid $(GRID))
 
 # Gradient steps/s at batch 256 (stock SAC, DrQ variants, DrQDSR), then replay memory per transition.
 bench-speed: $(STAMP)

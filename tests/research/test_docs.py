@@ -60,7 +60,7 @@ def test_committed_report_is_what_make_report_docs_makes_from_the_committed_resu
         return  # the report names its input as the Makefile gives it: results/<grid>
     from sb3_dsr.experiments.grids import report_inputs
 
-    made = report.write_report(report_inputs(grid), tmp_path)
+    made = report.write_report(report_inputs(grid), tmp_path, grid=grid)
     committed = ROOT / "docs" / "results" / grid
     assert made.read_text() == (committed / "report.md").read_text(), (
         f"docs/results/{grid}/report.md is not what results/{grid} gives now: run `make report-docs GRID={grid}`"

@@ -1,6 +1,7 @@
 """Markdown tables and learning curves from finished runs: per task and algorithm, and aggregated over tasks.
 
     python -m sb3_dsr.experiments.report DIR [DIR ...] [--out reports/NAME] [--reps 50000] [--interval welch]
+        [--grid NAME]
 
 Reads every run below the DIRs: a results tree (``results/<grid>/<algo>/<env>/seed_<n>/``, written by the
 runner's collect step) or rl-zoo3 log folders (``<algo>/<env>_<id>/``). A run is a folder with an
@@ -36,13 +37,15 @@ both units: environment frames and agent steps (frames = agent steps x action re
   and algorithm (shift, retrieval with its chance level, transfer per state group) and, per task, each algorithm
   minus DrQ on the primary measures with a 95% interval, Welch's p, Holm over the primary family and the
   detectable difference; a run whose probe predates them and that no re-read covers is listed as such;
+* for a grid with pre-registered endpoints (``--grid gen``: results/gen/PROTOCOL.md), first those endpoints
+  as the protocol fixes them (:mod:`~sb3_dsr.experiments.report.endpoints`);
 * where the runs ran: runs per CPU, device, encoder precision, torch version and code revision, from the
   machine record of each segment of the run files (:mod:`sb3_dsr.zoo.provenance`).
 
 Modules: :mod:`~sb3_dsr.experiments.report.runs` (finding and reading runs, budgets, machines),
 :mod:`~sb3_dsr.experiments.report.returns` (return tables, comparisons, aggregate),
 :mod:`~sb3_dsr.experiments.report.conditions`, :mod:`~sb3_dsr.experiments.report.representations` (probe,
-state-matched, t-SNE), :mod:`~sb3_dsr.experiments.report.curves` and :mod:`~sb3_dsr.experiments.report.document`
+state-matched, t-SNE), :mod:`~sb3_dsr.experiments.report.endpoints` (the gen grid's protocol), :mod:`~sb3_dsr.experiments.report.curves` and :mod:`~sb3_dsr.experiments.report.document`
 (``report.md`` and the command line); every name is importable from this package as before.
 
 Evaluations are those rl-zoo3 made during training (sb3-dsr's YAML: every 10K frames, 10 episodes, on the
@@ -60,7 +63,8 @@ from sb3_dsr.experiments.report.conditions import (  # noqa: F401
     run_conditions,
 )
 from sb3_dsr.experiments.report.curves import plot_curves  # noqa: F401
-from sb3_dsr.experiments.report.document import main, write_report  # noqa: F401
+from sb3_dsr.experiments.report.document import ENDPOINT_GRIDS, main, write_report  # noqa: F401
+from sb3_dsr.experiments.report.endpoints import gen_endpoints_section  # noqa: F401
 from sb3_dsr.experiments.report.representations import (  # noqa: F401
     PROBE_COLUMNS,
     REREAD_FILE,
@@ -92,6 +96,7 @@ from sb3_dsr.experiments.report.runs import (  # noqa: F401
 )
 
 __all__ = [
+    "ENDPOINT_GRIDS",
     "ConditionEvaluations",
     "Run",
     "StateMatchedRun",
@@ -101,6 +106,7 @@ __all__ = [
     "comparison_table",
     "conditions_tables",
     "find_runs",
+    "gen_endpoints_section",
     "mean_and_se",
     "normalized_score",
     "plot_curves",

@@ -10,7 +10,13 @@ from sb3_dsr.common.atomic import write_text_atomic
 from sb3_dsr.experiments import stats
 from sb3_dsr.experiments.report.conditions import conditions_tables
 from sb3_dsr.experiments.report.curves import plot_curves
-from sb3_dsr.experiments.report.representations import probe_table, state_matched_tables, tsne_table
+from sb3_dsr.experiments.report.endpoints import gen_endpoints_intro, gen_endpoints_section
+from sb3_dsr.experiments.report.representations import (
+    probe_table,
+    state_matched_runs,
+    state_matched_tables,
+    tsne_table,
+)
 from sb3_dsr.experiments.report.returns import (
     BASELINE_ALGO,
     aggregate_table,
@@ -20,6 +26,9 @@ from sb3_dsr.experiments.report.returns import (
 )
 from sb3_dsr.experiments.report.runs import find_runs, machines_table
 
+#: Grids whose report opens with the endpoints their protocol fixed (:mod:`sb3_dsr.experiments.report.endpoints`).
+ENDPOINT_GRIDS = ("gen",)
+
 
 def write_report(
     roots: Sequence[str | Path],
@@ -27,12 +36,15 @@ def write_report(
     reps: int = 50_000,
     seed: int = 0,
     interval: str = stats.DEFAULT_DIFFERENCE_METHOD,
+    grid: str | None = None,
 ) -> Path:
     """Write ``report.md`` and the PNGs for the runs below ``roots``; returns the report's path.
 
     :param reps: stratified-bootstrap resamples of the aggregate's intervals
     :param seed: seed of every bootstrap
     :param interval: the per-task difference interval, one of :data:`stats.DIFFERENCE_METHODS`
+    :param grid: the grid the runs are of; for one of :data:`ENDPOINT_GRIDS` (``gen``), the report opens with its
+        pre-registered endpoints, ``roots[0]`` being that grid's results folder
     """
     runs = find_runs(roots)
     if not runs:
@@ -58,11 +70,18 @@ def write_report(
         "(noncentral t; `sb3_dsr.experiments.stats`); in the per-task table against an arm with as many seeds "
         "and the same spread as the row.",
         "",
-        "## Per task",
-        "",
-        task_table(runs),
-        "",
     ]
+    if grid in ENDPOINT_GRIDS:
+        matched_runs, _, _ = state_matched_runs(roots)
+        parts += [
+            "## Pre-registered endpoints",
+            "",
+            gen_endpoints_intro(),
+            "",
+            gen_endpoints_section(runs, matched_runs, str(roots[0])),
+            "",
+        ]
+    parts += ["## Per task", "", task_table(runs), ""]
     interval_name = (
         "Welch's t interval (Welch–Satterthwaite degrees of freedom)"
         if interval == "welch"
@@ -210,8 +229,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         default=stats.DEFAULT_DIFFERENCE_METHOD,
         help="interval of the per-task differences (default: Welch's t; the bootstrap is too narrow at 3 seeds)",
     )
+    parser.add_argument(
+        "--grid",
+        help=f"the grid the runs are of (its results folder first): {', '.join(ENDPOINT_GRIDS)} adds the endpoints "
+        "its protocol fixed; other names add nothing",
+    )
     args = parser.parse_args(argv)
-    path = write_report(args.logdirs, args.out, reps=args.reps, seed=args.seed, interval=args.interval)
+    path = write_report(args.logdirs, args.out, reps=args.reps, seed=args.seed, interval=args.interval, grid=args.grid)
     print(path.read_text())
     print(f"\nwritten: {path}")
     return 0
