@@ -22,17 +22,14 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-import numpy as np
-
 from sb3_dsr.experiments import stats
 from sb3_dsr.experiments.grids import FINGER_SPIN_PILOT_THRESHOLD, GEN_ACTION_REPEAT, finger_spin_pilot
-from sb3_dsr.experiments.report.conditions import LAST_EVALUATIONS, TEST_CONDITION, _paired, run_conditions
+from sb3_dsr.experiments.report.conditions import LAST_EVALUATIONS, TEST_CONDITION, _last, _paired, run_conditions
 from sb3_dsr.experiments.report.representations import StateMatchedRun
 from sb3_dsr.experiments.report.runs import Run, _count_label, _fmt, mean_and_se
 
 TREATMENT, BASELINE = "drq_dsr", "drq"
 PRIMARY_TASK = "DistractingDMC-walker-walk-v0"
-PILOT_TASK = "DistractingDMC-finger-spin-v0"
 
 
 @dataclass(frozen=True)
@@ -46,14 +43,9 @@ class Measure:
     digits: int = 3
 
 
-def last_three(returns: np.ndarray) -> float:
-    """The mean of the last :data:`LAST_EVALUATIONS` evaluations' mean returns (``returns``: (n_evals,))."""
-    return float(np.mean(returns[-LAST_EVALUATIONS:]))
-
-
 def last_three_test_return(run: Run, _: StateMatchedRun | None) -> float:
     """The primary endpoint of one run: its test-video return (``evaluations.npz``), mean of the last three."""
-    return last_three(run.mean_returns)
+    return _last(run.mean_returns)
 
 
 def generalisation_ratio(run: Run, _: StateMatchedRun | None) -> float | None:
@@ -62,9 +54,9 @@ def generalisation_ratio(run: Run, _: StateMatchedRun | None) -> float | None:
     if "train" not in conditions or TEST_CONDITION not in conditions:
         return None
     pair = _paired(conditions[TEST_CONDITION], conditions["train"])
-    if pair is None or last_three(pair[1]) <= 0:
+    if pair is None or _last(pair[1]) <= 0:
         return None
-    return last_three(pair[0]) / last_three(pair[1])
+    return _last(pair[0]) / _last(pair[1])
 
 
 def _state_matched(measure: str) -> Callable[[Run, StateMatchedRun | None], float | None]:
@@ -196,7 +188,7 @@ def gen_endpoints_section(runs: Sequence[Run], matched: Sequence[StateMatchedRun
     return "\n".join(parts)
 
 
-def gen_endpoints_intro(action_repeat: int = GEN_ACTION_REPEAT) -> str:
+def gen_endpoints_intro() -> str:
     """What the section is and what the rest of the report is for this grid."""
     return (
         "As `results/gen/PROTOCOL.md` fixed them before the first run, on every finished run (no selection). "
@@ -208,6 +200,6 @@ def gen_endpoints_intro(action_repeat: int = GEN_ACTION_REPEAT) -> str:
         "t-test (two-sided 5%) detects with 80% power at the observed pooled standard deviation, also in pooled "
         "standard deviations (2.02 at 5 seeds per arm); where it exceeds the effect sought, not detected means "
         "not testable at this budget, not no effect. The returns of 50K frames (action repeat "
-        f"{action_repeat}) are not the paper's 500K. Every other table of this report is descriptive for this "
+        f"{GEN_ACTION_REPEAT}) are not the paper's 500K. Every other table of this report is descriptive for this "
         "grid: its Holm families are not the protocol's."
     )
