@@ -1,17 +1,13 @@
 """Configuration of the DSR auxiliary loss (paper section III, eq. 6-17, Table A1).
 
 Every choice in which the paper's text and the authors' public code (DMU-XMU/DSR, mode ``"ras+fourier"``)
-differ is a named option, so that both readings can be run and compared:
+differ is a named option. ``DSRConfig.from_preset("paper")`` (the default) follows the equations as written,
+and where the text is silent takes the choice that keeps its stated intent and trains (docs/algorithms.md has
+the table and the measurements); ``DSRConfig.from_preset("reference")`` follows the authors' code, minus its
+episode-boundary bug (its windows run across episode ends; ours never do).
 
-- ``DSRConfig.from_preset("paper")`` (the default) follows the equations as written; where the text is
-  silent (a reduction, a stop-gradient, a parameterisation) it takes the choice that keeps the paper's stated
-  intent and trains, and each such field's docstring says so (docs/algorithms.md has the measurements);
-- ``DSRConfig.from_preset("reference")`` follows the authors' code, minus its episode-boundary bug (its
-  windows run across episode ends; ours never do).
-
-The configuration is a frozen dataclass: build a modified copy with ``DSRConfig.from_preset(name, **overrides)``
-or ``dataclasses.replace(config, field=value)``; both validate the values and refuse combinations that cannot
-be computed, naming the fix.
+The dataclass is frozen: ``DSRConfig.from_preset(name, **overrides)`` or ``dataclasses.replace(config, ...)``
+build a modified copy; both validate it and refuse combinations that cannot be computed, naming the fix.
 """
 
 from __future__ import annotations
@@ -19,7 +15,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -45,15 +41,17 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "critic_target_encoder": ("target", "online"),
 }
 
-_INT_FIELDS: dict[str, int] = {  # field -> smallest allowed value
-    "seq_len": 1,
-    "n_freqs": 2,
-    "minibatches_per_step": 1,
-    "hidden_dim": 1,
-    "dynamics_hidden_dim": 1,
-}
-_WEIGHT_FIELDS = ("reward_weight", "inverse_weight", "forward_weight", "reconstruction_weight")
+_INT_FIELDS = {"seq_len": 1, "n_freqs": 2, "minibatches_per_step": 1, "hidden_dim": 1, "dynamics_hidden_dim": 1}
 _BOOL_FIELDS = ("use_reward", "use_inverse", "use_forward", "reward_discount_gamma")
+#: The real-valued fields but ``lr``: the allowed range as the error message states it, and its test.
+_FLOAT_RANGES: dict[str, tuple[str, Callable[[float], bool]]] = {
+    **{f"{term}_weight": (">= 0", lambda v: v >= 0) for term in ("reward", "inverse", "forward", "reconstruction")},
+    "reward_discount": ("in (0, 1]", lambda v: 0 < v <= 1),
+    "adaptive_c": ("> 0 (Table A1: 0.6)", lambda v: v > 0),
+    "adaptive_ema_tau": ("in (0, 1]", lambda v: 0 < v <= 1),
+    "adaptive_eps": ("in [0, 1)", lambda v: 0 <= v < 1),
+    "min_std": ("in (0, 10)", lambda v: 0 < v < 10),
+}
 #: Options removed since a model zip may have been saved (no preset, YAML, grid or documented experiment set
 #: them), with the one value the code still computes.
 _REMOVED_OPTIONS: dict[str, Any] = {"adaptive_rho": "mean_of_ratios", "adaptive_per_sample": True}
@@ -70,121 +68,100 @@ class DSRConfig:
 
     # --- sequence and spectrum -------------------------------------------------------------------
     seq_len: int = 3
-    """T, the "element sequence length" (Table A1; eq. 7-13): the inverse and reward targets are DTFTs of
-    T actions / T rewards and the overshooting rollout goes T steps ahead."""
+    """T (Table A1; eq. 7-13): the inverse and reward targets are DTFTs of T actions / T rewards, and the
+    overshooting rollout goes T steps ahead."""
 
     n_freqs: int = 20
     """k, the number of frequencies ``w = linspace(-pi, pi, k)`` (both ends) of the DTFT targets (eq. 9)."""
 
-    # --- which terms and how much ----------------------------------------------------------------
+    # --- which terms and how much (the weights of eq. 8; the paper uses 1 for each) -----------------
     use_reward: bool = True
-    """Ablation switch for the reward term d_rm (eq. 13). Off: no head is built and no loss computed."""
+    """Ablation switch of the reward term d_rm (eq. 13); off: no head is built and no loss computed."""
 
     use_inverse: bool = True
-    """Ablation switch for the inverse-dynamics term d_im (eq. 11-12)."""
+    """Ablation switch of the inverse-dynamics term d_im (eq. 11-12)."""
 
     use_forward: bool = True
-    """Ablation switch for the forward-dynamics term f_dm (eq. 14-16): the KL terms and the
-    reconstruction term."""
+    """Ablation switch of the forward-dynamics term f_dm (eq. 14-16): the KL and reconstruction terms."""
 
     reward_weight: float = 1.0
-    """Weight of d_rm in eq. 8 (the paper uses 1)."""
+    """Weight of d_rm in eq. 8."""
 
     inverse_weight: float = 1.0
-    """Weight of d_im in eq. 8 (the paper uses 1)."""
+    """Weight of d_im in eq. 8."""
 
     forward_weight: float = 1.0
-    """Weight of f_dm in eq. 8 (the paper uses 1): multiplies ``delta * KL + reconstruction_weight * rec``."""
+    """Weight of f_dm in eq. 8: multiplies ``delta * KL + reconstruction_weight * rec``."""
 
     reconstruction_weight: float = 1.0
     """Weight of the reconstruction term of eq. 15 inside f_dm (0 switches it off)."""
 
     # --- distances ---------------------------------------------------------------------------------
     distance: str = "mse"
-    """``d`` of eq. 8, 12, 13: ``"mse"`` (the paper's text) or ``"smooth_l1"`` (the authors' code), averaged
-    over the predicted values of a sample."""
+    """``d`` of eq. 8, 12, 13, averaged over a sample's predicted values: ``"mse"`` (the paper's text) or
+    ``"smooth_l1"`` (the authors' code)."""
 
     phase_distance: str = "wrapped"
-    """How ``d`` compares DTFT phases (eq. 12-13). ``"wrapped"``: ``d`` of the angle difference wrapped into
-    [-pi, pi), so that phases near +pi and -pi are close, as angles are; ``"raw"``: ``d`` of the raw
-    difference (the authors' code). The paper is silent; on raw angles the phase error of any prediction stays
-    near the variance of a uniform angle (pi^2 / 3), so the inverse head cannot beat a constant: the paper
-    preset takes the wrapped difference, which keeps eq. 12's intent (predict the phase)."""
+    """How ``d`` compares DTFT phases (eq. 12-13): ``"wrapped"``, the angle difference wrapped into [-pi, pi)
+    (the paper is silent; on raw angles the inverse head cannot beat a constant), or ``"raw"`` (the authors')."""
 
     # --- forward model (eq. 6-8, 14-15) --------------------------------------------------------------
     forward_objective: str = "seq"
-    """Which KL terms f_dm holds. ``"seq"``: eq. 8 / J^seq of eq. 7, the single latent-overshooting KL at t+T.
-    ``"one_and_seq"``: J^one of eq. 6 (the one-step KL at t+1) and J^seq, summed (the authors' code)."""
+    """The KL terms of f_dm: ``"seq"``, J^seq of eq. 7-8 (the overshooting KL at t+T), or ``"one_and_seq"``,
+    J^one of eq. 6 (the one-step KL at t+1) plus J^seq (the authors' code)."""
 
     forward_target: str = "target_encoder"
-    """Input of the state model q in every KL term (``z_bar`` of eq. 6-7). ``"target_encoder"`` (the paper:
-    a frozen, bootstrapped encoding): the EMA target encoder's encoding of o_{t+1} / o_{t+T}, without
-    gradient. ``"online"`` (the authors' code): the online encoding, with gradient."""
+    """Input ``z_bar`` of the state model q in every KL term (eq. 6-7): ``"target_encoder"`` (the paper), the EMA
+    target encoder's latent without gradient, or ``"online"`` (the authors' code), with gradient."""
 
     overshooting: str = "open_loop"
-    """How the multi-step prediction p(z_{t+T} | z_t, a_{t:t+T-1}) of eq. 8 is formed.
-    ``"open_loop"`` (the paper): roll the transition model T steps from z_t, sampling (rsample) every
-    intermediate latent, and compare its distribution at t+T with q(z_{t+T}).
-    ``"reference"`` (the authors' code): roll T-1 steps from the encoded z_{t+1} instead (for T=3: sample
-    z_{t+2} ~ p(. | z_{t+1}, a_{t+1}), then p(z_{t+3} | z_{t+2}, a_{t+2})) and compare at t+T."""
+    """The multi-step prediction p(z_{t+T} | z_t, a_{t:t+T-1}) of eq. 8: ``"open_loop"`` (the paper) rolls T
+    sampled steps from z_t; ``"reference"`` (the authors' code) rolls T-1 steps from the encoded z_{t+1}."""
 
     kl_reduction: str = "sum"
-    """How terms over the latent dimensions (the KL of the diagonal Gaussians and the reconstruction NLL)
-    are reduced: ``"sum"`` (the KL of the multivariate Gaussians, as eq. 8 writes it) or ``"mean"`` (the
-    authors' code averages over the latent dimensions, a factor latent_dim smaller)."""
+    """Reduction over the latent dimensions of the KL and the reconstruction NLL: ``"sum"`` (the multivariate
+    KL of eq. 8) or ``"mean"`` (the authors' code: a factor latent_dim smaller)."""
 
     std_parameterization: str = "softplus"
-    """Standard deviation of the Gaussian models p and q. ``"softplus"``: ``min_std + softplus(x)`` (the form
-    of PlaNet, whose latent overshooting eq. 14-15 adopts; the paper gives none); ``"sigmoid"``:
-    ``min_std + (10 - min_std) * sigmoid(x)`` (the authors' code, with min_std = 1e-4: it starts near 5)."""
+    """Std of p and q: ``"softplus"``, ``min_std + softplus(x)`` (PlaNet's, whose overshooting eq. 14-15 adopt),
+    or ``"sigmoid"``, ``min_std + (10 - min_std) * sigmoid(x)`` (the authors' code)."""
 
     min_std: float = 0.1
-    """Smallest standard deviation of p and q (PlaNet: 0.1; the authors' code: 1e-4). It bounds the KL and
-    the NLL from above and below."""
+    """Smallest std of p and q (PlaNet: 0.1; the authors' code: 1e-4); it bounds the KL and the NLL."""
 
     reconstruction: str = "nll"
-    """The reconstruction term of eq. 15, ``log q_theta(o_{t:t+T-1}, a_{t:t+T-1})``, written out.
-    ``"nll"``: the Gaussian negative log-likelihood of the latents under the state model, -log q(z | z);
-    ``"sample_distance"``: ``d(sample of q(z), z)`` (the authors' code)."""
+    """The reconstruction term of eq. 15 written out: ``"nll"``, the Gaussian -log q(z | z), or
+    ``"sample_distance"``, ``d(sample of q(z), z)`` (the authors' code)."""
 
     reconstruction_gradient: str = "state_model"
-    """What the reconstruction term trains. ``"state_model"``: only q (its input and target latents are
-    detached), as eq. 15 calls it "a reconstruction loss term related to theta"; without this the encoder can
-    minimise it with a constant latent. ``"state_model_and_encoder"``: gradients also reach the encoder
-    through both sides (the authors' code)."""
+    """What the reconstruction term trains: ``"state_model"``, q alone ("related to theta", eq. 15; else a
+    constant latent minimises it), or ``"state_model_and_encoder"`` (the authors' code)."""
 
     reconstruction_latents: str = "window"
-    """Which latents the reconstruction term is applied to: ``"window"`` (z_t .. z_{t+T-1}, the observations
-    o_{t:t+T-1} eq. 15 conditions on) or ``"first"`` (z_t only, the authors' code)."""
+    """The latents it reconstructs: ``"window"``, z_t .. z_{t+T-1} (the o_{t:t+T-1} of eq. 15), or ``"first"``,
+    z_t only (the authors' code)."""
 
     # --- inverse and reward models (eq. 11-13) ---------------------------------------------------
     inverse_input: str = "pairs"
-    """Input of the inverse Fourier model F_im (eq. 11): ``"pairs"`` = agg(z_{t:t+T-1}, z_{t+1:t+T}) as the
-    concatenation of both sequences (2T latents) or ``"window"`` = the concatenation of z_t .. z_{t+T}
-    (T+1 latents, the authors' code)."""
+    """Input of F_im (eq. 11): ``"pairs"``, agg(z_{t:t+T-1}, z_{t+1:t+T}) as both sequences concatenated (2T
+    latents), or ``"window"``, z_t .. z_{t+T} concatenated (T+1 latents, the authors' code)."""
 
     reward_seq_len: int | None = None
-    """How many latents and actions the reward Fourier model F_rm sees (eq. 13): ``None`` = T
-    (z_{t:t+T-1}, a_{t:t+T-1}, the paper); the authors' code uses T+1 = 4. Its target is always the DTFT of
-    the T rewards r_t .. r_{t+T-1}."""
+    """Tr, the latents and actions F_rm sees (eq. 13): ``None`` = T (the paper); the authors' code uses T+1 = 4.
+    Its target is always the DTFT of the T rewards."""
 
     reward_discount: float = 1.0
     """Rewards are multiplied by ``reward_discount ** n`` (n = 0 .. T-1) before the DTFT (eq. 13): 1.0 in the
     paper, 0.8 in the authors' code."""
 
     reward_discount_gamma: bool = False
-    """Also multiply the rewards by ``gamma ** n`` before the DTFT (the authors' replay buffer does, on top of
-    ``reward_discount``); the paper does not."""
+    """Also multiply them by ``gamma ** n`` (the authors' replay buffer does); the paper does not."""
 
     # --- adaptive factor (eq. 16-17) -------------------------------------------------------------
     adaptive_pi_old: str = "previous_actor"
-    """pi_old of eq. 17, the "old policy" pi_theta that the current pi_{theta + Delta theta} is compared with
-    (deterministic actions at the same z_t). ``"previous_actor"``: the actor before its latest update (eq. 17 as
-    written, Delta theta being one update); ``"ema_actor"``: an exponential moving average of the actor's weights
-    (rate ``adaptive_ema_tau``), so that Delta theta is the policy's recent drift; ``"buffer_action"``: the stored
-    action a_t (the authors' code). Measured on DistractingDMC (docs/algorithms.md), with c = 0.6 every reading
-    but the authors' keeps delta at 1 + eps after the first updates: one Adam step moves the mean action by about
-    0.01, so rho is far above 1."""
+    """pi_old of eq. 17 (deterministic actions at z_t): ``"previous_actor"``, the actor before its latest
+    update; ``"ema_actor"``, an EMA of its weights (``adaptive_ema_tau``); ``"buffer_action"``, the stored a_t
+    (the authors' code). With c = 0.6 all but the last keep delta at 1 + eps (docs/algorithms.md)."""
 
     adaptive_ema_tau: float = 0.01
     """EMA rate of the ``"ema_actor"`` old policy per actor update (the target critic's rate, DrQ: 0.01)."""
@@ -193,42 +170,34 @@ class DSRConfig:
     """c of eq. 17, the "scaling hyperparameter" (Table A1: 0.6; the authors' code: 0.06)."""
 
     adaptive_eps: float = 0.2
-    """epsilon of eq. 16. The paper gives no value; 0.2 is our choice (PPO's customary clip range, which the
-    min/clip form mirrors). Note that min(rho, clip(rho, 1-eps, 1+eps)) = min(rho, 1+eps)."""
+    """epsilon of eq. 16; the paper gives none, 0.2 is PPO's customary clip range (which the min/clip form
+    mirrors). min(rho, clip(rho, 1-eps, 1+eps)) = min(rho, 1+eps)."""
 
     adaptive_clip: str = "paper"
-    """``"paper"``: delta = min(rho, clip(rho, 1-eps, 1+eps)) (eq. 16). ``"reference"``: every ratio
-    |c / (pi_new - pi_old)| is clamped to [0, 1.5] before the mean over action dimensions (the authors' code)."""
+    """``"paper"``: delta = min(rho, clip(rho, 1-eps, 1+eps)) (eq. 16); ``"reference"``: every ratio
+    |c / (pi_new - pi_old)| clamped to [0, 1.5] before the mean over action dimensions (the authors' code)."""
 
     adaptive_timing: str = "before_actor_update"
-    """When delta is computed, on the latent z_t of each window's start. ``"before_actor_update"``: before this
-    step's actor update (pi_new = the current actor), on the latents of the DSR loss (the step's shared pass with
-    ``encoder_update="joint"``); ``"after_actor_update"``: after it, on the DSR pass's freshly shifted encodings
-    (the authors' code; needs ``encoder_update="separate"``)."""
+    """When delta is computed on the window starts z_t: ``"before_actor_update"``, on the DSR loss's latents,
+    or ``"after_actor_update"``, on the DSR pass (the authors' code; needs ``encoder_update="separate"``)."""
 
     # --- how the encoder is updated ---------------------------------------------------------------
     encoder_update: str = "separate"
-    """How the encoder's two losses are stepped. ``"separate"`` (Algorithm 1, lines 14-15: "Train the
-    Actor-Critic", then "Train the auxiliary task"; the authors' code keeps two Adam optimizers on the encoder):
-    the critic's update (critic optimizer: encoder and Q heads), the actor's, then the DSR loss on freshly
-    shifted window encodings through the updated encoder, stepped by the DSR optimizer, which owns the DSR heads
-    and the encoder with Adam state of its own. ``"joint"``: one backward of critic loss + DSR loss through shared
-    encoder passes, one step of the critic optimizer (encoder and Q heads) and of the DSR optimizer (heads
-    only): cheaper, but not the order Algorithm 1 gives."""
+    """``"separate"`` (Algorithm 1, lines 14-15; the authors' two Adams on the encoder): the critic's, the
+    actor's, then the DSR step; ``"joint"``: one backward of both losses. ``DrQDSR`` documents both."""
 
     critic_target_encoder: str = "target"
-    """Encoder of the critic's Bellman target: ``"target"`` (DrQ: the EMA target critic's own encoder) or
-    ``"online"`` (the authors' code: the online encoder, without gradient, with the EMA Q heads)."""
+    """Encoder of the critic's Bellman target: ``"target"`` (DrQ: the EMA target critic's) or ``"online"``
+    (the authors' code: the online encoder without gradient, with the EMA Q heads)."""
 
     encoder_tanh: bool | None = None
-    """Squash the encoder's latent with tanh. ``None`` keeps the policy's setting (DrQ's encoder has tanh);
-    ``False`` builds it without (the authors' code)."""
+    """Squash the latent with tanh: ``None`` keeps the policy's setting (DrQ's has tanh); ``False`` builds the
+    encoder without (the authors' code)."""
 
     # --- update schedule and sizes ---------------------------------------------------------------
     minibatches_per_step: int = 1
-    """Number of critic + actor + DSR updates per gradient step (Algorithm 1: 1; the authors' code: 2). All of
-    them see one gradient-step count, as in the authors' loop: with 2, the actor and the target (due every 2
-    steps) are updated twice on even steps and not on odd ones (``DrQDSR.train`` explains it)."""
+    """Critic + actor + DSR updates per gradient step (Algorithm 1: 1; the authors' code: 2), all under one
+    step count (``DrQDSR.train`` explains what that does to the actor's schedule)."""
 
     hidden_dim: int = 512
     """Hidden width of the Fourier heads F_im and F_rm (Linear -> LayerNorm -> ReLU -> Linear)."""
@@ -237,9 +206,8 @@ class DSRConfig:
     """Hidden width of the Gaussian transition p(z'|z,a) and state model q(z) (eq. 14-15)."""
 
     lr: float | None = None
-    """Learning rate of the DSR optimizer (the DSR heads, and with ``encoder_update="separate"`` the encoder's
-    auxiliary step); ``None`` = the algorithm's learning rate and schedule (Table A1: 5e-4; the authors' code:
-    5e-4 for heads and encoder)."""
+    """Learning rate of the DSR optimizer (``DrQDSR.dsr_optimizer``); ``None`` = the algorithm's rate and
+    schedule (Table A1 and the authors' code: 5e-4)."""
 
     # ------------------------------------------------------------------------------------------------
     def __post_init__(self) -> None:
@@ -255,38 +223,19 @@ class DSRConfig:
                 raise TypeError(f"DSRConfig.{name} must be True or False, got {value!r}")
         if self.encoder_tanh is not None and not isinstance(self.encoder_tanh, bool):
             raise TypeError(f"DSRConfig.encoder_tanh must be None, True or False, got {self.encoder_tanh!r}")
-        for name in _WEIGHT_FIELDS:
+        for name, (allowed, ok) in _FLOAT_RANGES.items():
             value = self._as_float(name)
-            if value < 0:
-                raise ValueError(f"DSRConfig.{name} must be >= 0, got {value}")
+            if not ok(value):
+                raise ValueError(f"DSRConfig.{name} must be {allowed}, got {value}")
         for name, choices in CHOICES.items():
             value = getattr(self, name)
             if value not in choices:
                 raise ValueError(f"DSRConfig.{name} must be one of {list(choices)}, got {value!r}")
-
-        if self.reward_seq_len is not None:
-            value = self.reward_seq_len
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"DSRConfig.reward_seq_len must be None (= seq_len) or an int >= 1, got {value!r}")
-        discount = self._as_float("reward_discount")
-        if not 0.0 < discount <= 1.0:
-            raise ValueError(f"DSRConfig.reward_discount must be in (0, 1], got {discount}")
-        c = self._as_float("adaptive_c")
-        if c <= 0:
-            raise ValueError(f"DSRConfig.adaptive_c must be > 0 (Table A1: 0.6), got {c}")
-        ema_tau = self._as_float("adaptive_ema_tau")
-        if not 0.0 < ema_tau <= 1.0:
-            raise ValueError(f"DSRConfig.adaptive_ema_tau must be in (0, 1], got {ema_tau}")
-        eps = self._as_float("adaptive_eps")
-        if not 0.0 <= eps < 1.0:
-            raise ValueError(f"DSRConfig.adaptive_eps must be in [0, 1), got {eps}")
-        min_std = self._as_float("min_std")
-        if not 0.0 < min_std < 10.0:
-            raise ValueError(f"DSRConfig.min_std must be in (0, 10), got {min_std}")
-        if self.lr is not None:
-            lr = self._as_float("lr")
-            if lr <= 0:
-                raise ValueError(f"DSRConfig.lr must be None (use the algorithm's) or > 0, got {lr}")
+        value = self.reward_seq_len
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+            raise ValueError(f"DSRConfig.reward_seq_len must be None (= seq_len) or an int >= 1, got {value!r}")
+        if self.lr is not None and self._as_float("lr") <= 0:
+            raise ValueError(f"DSRConfig.lr must be None (use the algorithm's) or > 0, got {self.lr}")
         self._check_combinations()
 
     def _check_combinations(self) -> None:
@@ -324,17 +273,14 @@ class DSRConfig:
         """Unpickle (a model zip's ``dsr_config``), also one saved before options were removed: a removed option
         at the value every run used is dropped, any other value is refused, naming it."""
         state = dict(state)
-        for name, kept in _REMOVED_OPTIONS.items():
-            value = state.pop(name, kept)
-            if value != kept:
-                raise ValueError(
-                    f"This DSRConfig was saved with {name}={value!r}, an option that is no longer "
-                    f"implemented (only {name}={kept!r} is: docs/algorithms.md lists the removed options). Load it "
-                    "with the sb3-dsr version that saved it."
-                )
+        saved = [(name, state.pop(name, kept), kept) for name, kept in _REMOVED_OPTIONS.items()]
+        refused = [(f"{name}={value!r}", f" (only {name}={kept!r} is)") for name, value, kept in saved if value != kept]
         if state.get("forward_objective") == "one":
+            refused.append(("forward_objective='one'", ""))
+        if refused:
+            setting, only = refused[0]
             raise ValueError(
-                "This DSRConfig was saved with forward_objective='one', which is no longer implemented "
+                f"This DSRConfig was saved with {setting}, an option that is no longer implemented{only} "
                 "(docs/algorithms.md lists the removed options). Load it with the sb3-dsr version that saved it."
             )
         self.__dict__.update(state)
@@ -378,11 +324,8 @@ class DSRConfig:
 
     @classmethod
     def coerce(cls, value: DSRConfig | Mapping[str, Any] | str | None) -> DSRConfig:
-        """Turn what a user or an rl-zoo3 YAML file gives into a ``DSRConfig``.
-
-        ``None`` -> the paper preset; a preset name; a mapping of fields with an optional ``"preset"`` key
-        (e.g. ``{"preset": "reference", "distance": "mse"}``); or a ``DSRConfig`` (returned as is).
-        """
+        """A ``DSRConfig`` from what a user or an rl-zoo3 YAML gives: ``None`` (the paper preset), a preset name,
+        a dict of fields with an optional ``"preset"`` key, or a ``DSRConfig`` (returned as is)."""
         if value is None:
             return cls.from_preset("paper")
         if isinstance(value, DSRConfig):
