@@ -5,14 +5,9 @@ rewards ``r_t .. r_{t+W-1}`` (``r_t`` is the reward received for ``a_t``, the pa
 ``z_k = phi(aug(o_k))`` are the online encoder's latents. Shapes: B = batch, T = ``seq_len``, Tr = the
 reward model's sequence length, L = latent dim, A = action dim, k = number of frequencies.
 
-Every term is computed per window, shape (B,), so that windows can be weighted (the per-window adaptive
-factor) or masked (a window that does not fit inside its episode) before the batch mean. ``DrQDSR.train()``
-calls, once per minibatch::
-
-    delta, rho = adaptive_factor(pi_new, pi_old, c, eps, clip)                             # eq. 16-17
-    loss, terms = compute_loss(heads, config, z_window, actions, rewards, delta, q_inputs, mask)  # eq. 8
-
-and adds ``loss`` to the encoder's objective.
+Every term is computed per window, shape (B,), so that windows can be weighted (the adaptive factor) or masked
+(a window that does not fit inside its episode) before the batch mean. Per minibatch, ``DrQDSR`` calls
+``adaptive_factor`` (eq. 16-17), then ``compute_loss`` (eq. 8), and steps the encoder with its loss.
 """
 
 from __future__ import annotations
@@ -48,17 +43,10 @@ RHO_DENOMINATOR_EPS: float = 1e-8
 _LOG_2PI = math.log(2.0 * math.pi)
 
 
-# =====================================================================================================
-# Distances (eq. 8, 12, 13)
-# =====================================================================================================
+# --- Distances (eq. 8, 12, 13) ---
 def distance(pred: Tensor, target: Tensor, kind: str = "mse") -> Tensor:
-    """The distance ``d`` of eq. 8 per sample: the mean over every dimension but the first.
-
-    :param pred: (B, ...) predictions.
-    :param target: the targets, same shape.
-    :param kind: ``"mse"`` (the paper) or ``"smooth_l1"`` (beta 1, the authors' code).
-    :return: (B,).
-    """
+    """``d`` of eq. 8 per sample, (B, ...) -> (B,): the mean over every dimension but the first of ``"mse"``
+    (the paper) or ``"smooth_l1"`` (beta 1, the authors' code)."""
     if kind == "smooth_l1":
         elementwise = F.smooth_l1_loss(pred, target, reduction="none", beta=1.0)
     else:
@@ -79,14 +67,9 @@ def fourier_loss(
     kind: str = "mse",
     phase_distance: str = "wrapped",
 ) -> tuple[Tensor, Tensor, Tensor]:
-    """Amplitude plus phase distance of a Fourier prediction (eq. 12 for actions, eq. 13 for rewards).
-
-    ``loss = d(pred_amp, target_amp) + d_phase(pred_phase, target_phase)``, where ``d_phase`` is ``d`` of the
-    wrapped angle difference (``"wrapped"``) or of the raw difference (``"raw"``).
-
-    :param pred_amp: (B, D, k); the other three inputs likewise.
-    :return: ``(loss, amp_err, phase_err)``, each (B,); the two parts are detached (for logging).
-    """
+    """Amplitude plus phase distance of a Fourier prediction (eq. 12 for actions, eq. 13 for rewards), inputs
+    (B, D, k): ``d(amplitudes) + d(phase difference, wrapped or raw)``. Returns ``(loss, amp_err, phase_err)``,
+    each (B,), the two parts detached (for logging)."""
     amp_err = distance(pred_amp, target_amp, kind)  # (B,)
     difference = pred_phase - target_phase  # (B, D, k)
     if phase_distance == "wrapped":
@@ -95,22 +78,15 @@ def fourier_loss(
     return amp_err + phase_err, amp_err.detach(), phase_err.detach()
 
 
-# =====================================================================================================
-# Gaussian forward model (eq. 14-15)
-# =====================================================================================================
+# --- Gaussian forward model (eq. 14-15) ---
 def _reduce_latent(values: Tensor, reduction: str) -> Tensor:
     return values.mean(-1) if reduction == "mean" else values.sum(-1)
 
 
 def gaussian_kl(mean_p: Tensor, std_p: Tensor, mean_q: Tensor, std_q: Tensor, reduction: str = "sum") -> Tensor:
-    """KL(N_p || N_q) of diagonal Gaussians, reduced over the last (latent) dimension.
-
-    Per dimension: ``log(std_q / std_p) + (std_p^2 + (mean_p - mean_q)^2) / (2 std_q^2) - 1/2``.
-
-    :param mean_p: (..., L); ``std_p``, ``mean_q``, ``std_q`` likewise, std > 0.
-    :param reduction: ``"sum"`` (the KL of the L-dimensional Gaussians) or ``"mean"`` (divided by L).
-    :return: (...,), e.g. (B,) for (B, L) inputs.
-    """
+    """KL(N_p || N_q) of diagonal Gaussians, (..., L) inputs -> (...,), summed (the KL of the L-dimensional
+    Gaussians) or averaged over L. Per dimension: ``log(std_q / std_p) + (std_p^2 + (mean_p - mean_q)^2) /
+    (2 std_q^2) - 1/2``."""
     var_ratio = (std_p / std_q) ** 2  # (..., L)
     mahalanobis = ((mean_p - mean_q) / std_q) ** 2  # (..., L)
     kl = 0.5 * (var_ratio + mahalanobis - 1.0) - th.log(std_p / std_q)  # (..., L)
@@ -124,7 +100,7 @@ def gaussian_nll(value: Tensor, mean: Tensor, std: Tensor, reduction: str = "sum
 
 
 def _rsample(mean: Tensor, std: Tensor) -> Tensor:
-    """Reparameterised sample of N(mean, std^2): mean + std * noise (gradient flows to mean and std)."""
+    """Reparameterised sample of N(mean, std^2) (gradient flows to mean and std)."""
     return mean + std * th.randn_like(std)
 
 
@@ -138,26 +114,14 @@ def forward_kl(
     kl_reduction: str = "sum",
     q_inputs: dict[int, Tensor] | None = None,
 ) -> dict[int, Tensor]:
-    """The KL terms of the forward model (eq. 6-8, 14-15), one per compared window position.
+    """The KL terms of the forward model (eq. 6-8, 14-15), {window position: (B,) KL}.
 
     - position 1 (``objective="one_and_seq"``): ``KL(p(z_{t+1} | z_t, a_t) || q(z_{t+1}))``;
-    - position T (always, T >= 2), latent overshooting:
-      ``KL(p(z_{t+T} | z_t, a_{t:t+T-1}) || q(z_{t+T}))``. ``mode="open_loop"`` (the paper) rolls the
-      transition model T steps from z_t, sampling every intermediate latent (rsample, so gradients flow through
-      the samples); ``mode="reference"`` (the authors' code) rolls T-1 steps from the encoded z_{t+1}.
+    - position T (always, T >= 2), latent overshooting: ``KL(p(z_{t+T} | z_t, a_{t:t+T-1}) || q(z_{t+T}))``,
+      rolled T steps from z_t through rsampled latents (``mode="open_loop"``) or T-1 from z_{t+1} (``"reference"``).
 
-    q's input at position k is ``q_inputs[k]`` when given (the target encoder's latent, detached here), else the
-    online ``z_window[:, k]`` (with gradient).
-
-    :param transition: p(z' | z, a).
-    :param state_model: q(z).
-    :param z_window: (B, T+1, L) online latents z_t .. z_{t+T}.
-    :param actions: (B, T, A), a_t .. a_{t+T-1}.
-    :param objective: ``"seq"`` | ``"one_and_seq"``.
-    :param mode: ``"open_loop"`` | ``"reference"``.
-    :param kl_reduction: over the latent dims, ``"sum"`` | ``"mean"``.
-    :param q_inputs: {position: (B, L)} target latents, or None.
-    :return: {position: (B,) KL}.
+    z_window (B, T+1, L) = z_t .. z_{t+T}, online; actions (B, T, A). q's input at position k is ``q_inputs[k]``
+    when given (a (B, L) target-encoder latent, detached here), else the online ``z_window[:, k]``.
     """
     T = actions.shape[1]
     q_inputs = {position: latent.detach() for position, latent in (q_inputs or {}).items()}
@@ -188,18 +152,9 @@ def reconstruction_loss(
     kind: str = "mse",
     reduction: str = "sum",
 ) -> Tensor:
-    """The reconstruction term of eq. 15, ``log q_theta(o_{t:t+T-1}, a_{t:t+T-1})``, per window.
-
-    The paper does not write the term out. ``form="nll"``: the Gaussian negative log-likelihood of each latent
-    under the state model given that latent, ``-log q(z | z)``, reduced over the latent dims like the KL;
-    ``form="sample_distance"``: ``d(sample of q(z), z)`` (the authors' code). ``gradient="state_model"`` detaches
-    z on both sides, so the term trains q alone ("a reconstruction loss term related to theta");
-    ``"state_model_and_encoder"`` lets it reach the encoder too (the authors' code), which a constant latent
-    minimises.
-
-    :param state_model: q(z).
-    :param z: (B, L) or (B, n, L) latents.
-    :return: (B,), averaged over the n latents of a window.
+    """The reconstruction term of eq. 15, ``log q_theta(o_{t:t+T-1}, a_{t:t+T-1})``, of (B, L) or (B, n, L)
+    latents -> (B,), the mean over a window's n latents: ``-log q(z | z)`` (``"nll"``) or ``d(sample of q(z), z)``
+    (``"sample_distance"``); ``gradient="state_model"`` detaches z on both sides (``DSRConfig`` has the readings).
     """
     if gradient == "state_model":
         z = z.detach()
@@ -210,26 +165,15 @@ def reconstruction_loss(
     return per_latent.reshape(z.shape[0], -1).mean(dim=1)
 
 
-# =====================================================================================================
-# Adaptive factor (eq. 16-17)
-# =====================================================================================================
+# --- Adaptive factor (eq. 16-17) ---
 def adaptive_factor(
     pi_new: Tensor, pi_old: Tensor, c: float = 0.6, eps: float = 0.2, clip: str = "paper"
 ) -> tuple[Tensor, Tensor]:
-    """The factor delta of eq. 16-17 that weights each window's forward KL term, and rho; both detached, >= 0.
+    """The factor delta of eq. 16-17 that weights each window's forward KL term, and rho: (B,) each, detached.
 
-    ``rho_b = mean_i c / max(|pi_new_bi - pi_old_bi|, RHO_DENOMINATOR_EPS)``, the mean over action dimensions i
-    (eq. 17), one value per window start z_t (eq. 16-17 are written per time step t).
-
-    - ``clip="paper"``: ``delta = min(rho, clip(rho, 1-eps, 1+eps))`` (eq. 16), which equals ``min(rho, 1+eps)``;
-    - ``clip="reference"``: the ratios are clamped to [0, 1.5] before the mean (the authors' code).
-
-    :param pi_new: (B, A) actions of the current policy at z_t (deterministic).
-    :param pi_old: (B, A) actions of the old policy at z_t (the actor before its update, or the buffer action).
-    :param c: the scaling hyperparameter (> 0).
-    :param eps: epsilon of eq. 16.
-    :param clip: ``"paper"`` | ``"reference"``.
-    :return: ``(delta, rho)``, each (B,).
+    ``rho_b = mean_i c / max(|pi_new_bi - pi_old_bi|, RHO_DENOMINATOR_EPS)`` over the action dimensions i of the
+    (B, A) deterministic actions at the window starts z_t (eq. 17); ``clip="paper"``: ``delta = min(rho,
+    clip(rho, 1-eps, 1+eps))`` (eq. 16); ``"reference"``: the ratios clamped to [0, 1.5] before the mean.
     """
     with th.no_grad():
         change = (pi_new.detach() - pi_old.detach()).abs().clamp_min(RHO_DENOMINATOR_EPS)  # (B, A)
@@ -240,9 +184,7 @@ def adaptive_factor(
         return th.minimum(rho, rho.clamp(1.0 - eps, 1.0 + eps)), rho  # eq. 16
 
 
-# =====================================================================================================
-# The loss the algorithm calls (eq. 8)
-# =====================================================================================================
+# --- The loss the algorithm calls (eq. 8) ---
 def masked_mean(values: Tensor, mask: Tensor | None) -> Tensor:
     """Mean of (B,) ``values`` over the windows where ``mask`` is set (all when None; 0 if none is)."""
     if mask is None:
@@ -275,24 +217,19 @@ def compute_loss(
     ``L_b = w_rm d_rm + w_im d_im + w_fm (delta_b * KL_b + w_rec rec_b)`` per window b (delta multiplies the KL
     part of f_dm, as in the paper's final objective after eq. 15), averaged over the windows in ``mask``.
 
-    :param heads: the models, built from ``config`` (fields that shape them must match).
-    :param config: the options (weights, distances, modes).
-    :param z_window: (B, n, L) online latents z_t, z_{t+1}, ... WITH gradient to the encoder, n >= n_latents =
-        max(T+1, Tr): the inverse and forward terms read z_t .. z_{t+T}, the reward term z_t .. z_{t+Tr-1}.
+    :param heads: the models, built from ``config``.
+    :param z_window: (B, n >= config.n_latents, L) online latents z_t, z_{t+1}, ... WITH gradient to the encoder.
     :param actions: (B, >= window_length, A) a_t, a_{t+1}, ...
-    :param rewards: (B, >= window_length) (or with a trailing 1) r_t, r_{t+1}, ...; the reward target is the DTFT
-        of ``r_{t+n} * reward_target_weights[n]``, n = 0 .. T-1.
+    :param rewards: (B, >= window_length) (or with a trailing 1) r_t, r_{t+1}, ...
     :param delta: the adaptive factor: scalar, or (B,) per window.
-    :param q_inputs: {window position: (B, L) target-encoder latent} for the KL terms (``forward_target=
-        "target_encoder"``, positions ``config.target_positions``), else None.
+    :param q_inputs: {window position: (B, L) target-encoder latent} of ``config.target_positions``, or None.
     :param mask: (B,) which windows count (None: all).
     :param gamma: the discount, for ``reward_discount_gamma``.
-    :param detach_terms: False keeps the loss terms attached to the graph (to take each term's gradient).
-    :return: ``(total, terms)``: the scalar loss, and detached scalar terms: ``"total"`` and, for the enabled terms,
-        ``"reward"``, ``"reward_amp_err"``, ``"reward_phase_err"``, ``"inverse"``, ``"inverse_amp_err"``,
-        ``"inverse_phase_err"``, ``"forward_kl_one"`` / ``"forward_kl_seq"`` (per the objective), ``"forward_kl"``
-        (their sum), ``"reconstruction"`` (if its weight > 0), ``"delta"`` (mean over the windows). Each is the
-        unweighted term, averaged over the windows in ``mask``.
+    :param detach_terms: False keeps the terms attached to the graph (to take each term's gradient).
+    :return: ``(total, terms)``: the scalar loss and the unweighted scalar terms averaged over ``mask``:
+        ``"total"`` and, for the enabled terms, ``"reward"``, ``"reward_amp_err"``, ``"reward_phase_err"``,
+        ``"inverse"``, ``"inverse_amp_err"``, ``"inverse_phase_err"``, ``"forward_kl_one"`` (with one_and_seq),
+        ``"forward_kl_seq"``, ``"forward_kl"`` (their sum), ``"reconstruction"`` (weight > 0), ``"delta"``.
     """
     if rewards.ndim == 3:
         rewards = rewards[:, :, 0]  # (B, W)
@@ -335,8 +272,7 @@ def compute_loss(
         kl = sum(kls.values())  # (B,)
         if 1 in kls:
             per_window["forward_kl_one"] = kls[1]
-        per_window["forward_kl_seq"] = kls[T]
-        per_window["forward_kl"] = kl
+        per_window.update(forward_kl_seq=kls[T], forward_kl=kl)
         delta_t = th.as_tensor(delta, dtype=z_window.dtype, device=z_window.device).detach()
         forward = delta_t * kl
         per_window["delta"] = delta_t.expand_as(kl)
