@@ -54,27 +54,16 @@ def _dtft_last_dim(x: Tensor, n_freqs: int) -> tuple[Tensor, Tensor]:
 
 
 def dtft(x: Tensor, n_freqs: int = 20) -> tuple[Tensor, Tensor]:
-    """Amplitude and phase of the DTFT of real sequences (eq. 9-10).
+    """Amplitude and phase, each (B, k), of the DTFT of (B, T) real sequences (eq. 9-10), k = ``n_freqs`` >= 2.
 
-    ``F(w_j) = sum_{n=0}^{T-1} x_n exp(-i w_j n)`` at ``w_j = linspace(-pi, pi, n_freqs)`` (both ends
-    included), computed with real cos/sin matrix products (no complex autograd), differentiable.
-
-    Phase convention: ``atan2(Im F, Re F)`` in ``(-pi, pi]``: a negative real ``F`` has phase ``+pi``
-    (never ``-pi``), and ``F = 0`` has phase 0 (with zero gradient there). The phases are angles: compare them
-    with a wrap-aware distance (``DSRConfig.phase_distance``).
-
-    :param x: (B, T) real sequences, one per row. Float32 and float64 are kept; other dtypes become float32.
-    :param n_freqs: k, the number of frequencies (>= 2).
-    :return: ``(amplitude, phase)``, each (B, k), on ``x``'s device.
+    Float32 and float64 are kept, other dtypes become float32. The phase is ``atan2(Im F, Re F)`` in
+    ``(-pi, pi]``: a negative real ``F`` has phase ``+pi`` (never ``-pi``), ``F = 0`` has phase 0 (with zero
+    gradient there). The phases are angles: compare them with a wrap-aware distance (``DSRConfig.phase_distance``).
     """
     return _dtft_last_dim(x, n_freqs)
 
 
 def sequence_dtft(seq: Tensor, n_freqs: int = 20) -> tuple[Tensor, Tensor]:
-    """One DTFT per feature dimension of a batch of sequences (eq. 9-10).
-
-    :param seq: (B, T, D) real sequences; actions: D = action dim, rewards: D = 1.
-    :param n_freqs: k.
-    :return: ``(amplitude, phase)``, each (B, D, k): ``amplitude[b, d]`` is ``dtft(seq[b, :, d])``.
-    """
+    """One DTFT per feature of (B, T, D) sequences (eq. 9-10): ``(amplitude, phase)``, each (B, D, k), row
+    ``[b, d]`` being ``dtft(seq[b, :, d])``."""
     return _dtft_last_dim(seq.transpose(1, 2), n_freqs)  # (B, D, T) -> (B, D, k)

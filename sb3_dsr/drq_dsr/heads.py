@@ -1,8 +1,5 @@
 """The prediction models of DSR: Fourier heads for the inverse and reward terms (eq. 11, 13) and the Gaussian
-transition and state models of the forward term (eq. 14-15).
-
-Shapes: B = batch, T = ``seq_len``, Tr = the reward model's sequence length, L = latent dim, A = action dim,
-k = number of frequencies.
+transition and state models of the forward term (eq. 14-15). Shapes as in :mod:`sb3_dsr.drq_dsr.losses`.
 """
 
 from __future__ import annotations
@@ -35,16 +32,9 @@ def _check_positive_int(owner: str, **values: int) -> None:
 
 
 class FourierHead(nn.Module):
-    """MLP predicting the amplitude and phase of ``out_dims`` DTFTs.
-
-    ``in_dim -> Linear(hidden_dim) -> LayerNorm -> ReLU -> Linear(out_dims * 2 * n_freqs)``. The output is
-    laid out per output dimension as ``[k amplitudes, k phases]``.
-
-    :param in_dim: input size.
-    :param out_dims: number of DTFTs predicted (the action dimension, or 1 for rewards).
-    :param n_freqs: k.
-    :param hidden_dim: hidden width.
-    """
+    """MLP predicting the amplitude and phase of ``out_dims`` DTFTs (the action dimension, or 1 for rewards):
+    ``Linear(hidden_dim) -> LayerNorm -> ReLU -> Linear(out_dims * 2 * n_freqs)``, laid out per output
+    dimension as ``[k amplitudes, k phases]``."""
 
     def __init__(self, in_dim: int, out_dims: int, n_freqs: int = 20, hidden_dim: int = 512) -> None:
         super().__init__()
@@ -64,11 +54,8 @@ class FourierHead(nn.Module):
 
 
 class InverseFourierModel(nn.Module):
-    """F_im of eq. 11: predicts the DTFT of a_t .. a_{t+T-1} (one per action dim) from the latent window.
-
-    ``inverse_input="pairs"``: agg(z_{t:t+T-1}, z_{t+1:t+T}) = the concatenation of both sequences (2T latents,
-    the paper); ``"window"``: the concatenation of z_t .. z_{t+T} (T+1 latents, the authors' code).
-    """
+    """F_im of eq. 11: predicts the DTFT of a_t .. a_{t+T-1} (one per action dim) from the latent window, read
+    as ``DSRConfig.inverse_input`` says."""
 
     def __init__(
         self,
@@ -95,10 +82,8 @@ class InverseFourierModel(nn.Module):
 
 
 class RewardFourierModel(nn.Module):
-    """F_rm of eq. 13: predicts the DTFT of the reward sequence from z_{t:t+Tr-1} and a_{t:t+Tr-1}.
-
-    Input: the concatenation of the Tr latents and then the Tr actions (Tr = T in the paper, T+1 in the code).
-    """
+    """F_rm of eq. 13: predicts the DTFT of the reward sequence from z_{t:t+Tr-1} and then a_{t:t+Tr-1},
+    concatenated."""
 
     def __init__(
         self, latent_dim: int, action_dim: int, seq_len: int, n_freqs: int = 20, hidden_dim: int = 512
@@ -115,11 +100,8 @@ class RewardFourierModel(nn.Module):
 
 
 def bounded_std(raw: Tensor, parameterization: str = "softplus", min_std: float = 0.1) -> Tensor:
-    """Standard deviation from an unbounded head output (eq. 14-15 leave it open).
-
-    ``"softplus"``: ``min_std + softplus(raw)`` (PlaNet's form); ``"sigmoid"``:
-    ``min_std + (SIGMA_MAX - min_std) * sigmoid(raw)`` (the authors' code, min_std = 1e-4).
-    """
+    """Standard deviation from an unbounded head output (eq. 14-15 leave it open; ``DSRConfig.std_parameterization``
+    has the two forms)."""
     if parameterization == "sigmoid":
         return min_std + (SIGMA_MAX - min_std) * th.sigmoid(raw)
     return min_std + F.softplus(raw)
@@ -140,9 +122,7 @@ class _GaussianModel(nn.Module):
 
     def _gaussian(self, x: Tensor) -> tuple[Tensor, Tensor]:
         h = self.trunk(x)  # (..., H)
-        mean = self.mean_head(h)  # (..., L)
-        std = bounded_std(self.std_head(h), self.std_parameterization, self.min_std)  # (..., L)
-        return mean, std
+        return self.mean_head(h), bounded_std(self.std_head(h), self.std_parameterization, self.min_std)  # (..., L)
 
 
 class GaussianTransition(_GaussianModel):
@@ -178,17 +158,8 @@ class GaussianStateModel(_GaussianModel):
 
 
 class DSRHeads(nn.Module):
-    """The DSR prediction models for one configuration; a disabled term's model is not built (None).
-
-    - ``inverse``: :class:`InverseFourierModel` (eq. 11), if ``config.use_inverse``;
-    - ``reward``: :class:`RewardFourierModel` (eq. 13), if ``config.use_reward``;
-    - ``transition``, ``state_model``: :class:`GaussianTransition` p(z'|z,a) and :class:`GaussianStateModel`
-      q(z) (eq. 14-15), if ``config.use_forward``.
-
-    :param config: the DSR options.
-    :param latent_dim: L.
-    :param action_dim: A.
-    """
+    """The DSR prediction models of one configuration, latent dim L and action dim A: ``inverse`` (eq. 11),
+    ``reward`` (eq. 13), ``transition`` and ``state_model`` (eq. 14-15); a disabled term's model is None."""
 
     def __init__(self, config: DSRConfig, latent_dim: int, action_dim: int) -> None:
         super().__init__()
