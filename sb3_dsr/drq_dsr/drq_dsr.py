@@ -34,32 +34,28 @@ class DrQDSR(DrQ):
     Paper: "Intrinsic Dynamics-Driven Generalizable Scene Representations for Vision-Oriented
     Decision-Making Applications", https://arxiv.org/abs/2405.19736
 
-    Every minibatch samples transitions as SAC does (uniformly over the replay buffer, terminal ones included),
-    each inside a window of ``W = dsr_config.window_length`` consecutive transitions of its episode
+    Every minibatch samples transitions as SAC does (uniformly, terminal ones included), each inside a window of
+    ``W = dsr_config.window_length`` consecutive transitions of its episode
     (:meth:`~sb3_dsr.buffers.SequenceReplayBuffer.sample_transition_windows`). The transitions are the critic's
-    minibatch (DrQ's K/M augmented target and loss); the windows feed the DSR loss of eq. 8: DTFT-based reward
-    prediction (eq. 13), DTFT-based inverse dynamics (eq. 11-12) and the latent-overshooting forward model
-    (eq. 14-15) weighted by the adaptive factor delta (eq. 16-17). A window never crosses an episode end; a
-    transition of an episode shorter than W trains the critic and is masked out of the DSR loss.
+    minibatch (DrQ's K/M augmented target and loss); the windows feed the DSR loss of eq. 8 (reward, eq. 13;
+    inverse dynamics, eq. 11-12; the forward model, eq. 14-15, weighted by delta, eq. 16-17). A window never
+    crosses an episode end; a transition of an episode shorter than W trains the critic only.
 
     ``encoder_update="separate"`` (both presets; Algorithm 1 trains the actor-critic, then the auxiliary task):
     the critic's update (``critic.optimizer``: encoder and Q heads), the actor's, then the DSR loss on freshly
     shifted window encodings through the updated encoder, stepped by ``dsr_optimizer`` (DSR heads and encoder,
     with Adam state of its own, as the authors' code keeps two optimizers on the encoder). ``"joint"``: one
     batched encoder pass with gradient holds every observation of the window plus the critic's extra shifted
-    copies, the critic's observation and next observation being window positions; critic loss and DSR loss go
-    back through it in one backward (``dsr_optimizer`` then holds the DSR heads only).
+    copies; critic loss and DSR loss go back through it in one backward (``dsr_optimizer``: the heads only).
 
     :param policy: "CnnPolicy" (:class:`~sb3_dsr.drq.policies.DrQPolicy`).
     :param env: the environment (stacked uint8 frames, channel-first) or its Gymnasium ID.
-    :param dsr_kwargs: the DSR options: None (the "paper" preset), a preset name ("paper" | "reference"),
-        a :class:`~sb3_dsr.drq_dsr.config.DSRConfig`, or a dict of fields with an optional ``"preset"`` key,
-        e.g. ``{"preset": "reference", "use_forward": False}``. See docs/algorithms.md.
+    :param dsr_kwargs: None (the "paper" preset), a preset name ("paper" | "reference"), a
+        :class:`~sb3_dsr.drq_dsr.config.DSRConfig`, or a dict of fields with an optional ``"preset"`` key.
     :param _init_setup_model: build the networks at construction.
-    :param kwargs: DrQ's arguments (:class:`~sb3_dsr.drq.drq.DrQ`), its defaults Table A1's. Two read
-        differently here: ``learning_rate`` also sets the DSR heads' unless ``dsr_kwargs`` sets ``lr``, and
-        ``batch_size`` is the critic's minibatch and the DSR loss's alike; ``replay_buffer_class`` must be a
-        :class:`~sb3_dsr.buffers.SequenceReplayBuffer` (DSR needs windows of consecutive transitions).
+    :param kwargs: DrQ's arguments (:class:`~sb3_dsr.drq.drq.DrQ`); ``learning_rate`` also sets the DSR
+        optimizer's unless ``dsr_kwargs`` sets ``lr``, ``batch_size`` is the critic's and the DSR loss's, and
+        ``replay_buffer_class`` must be a :class:`~sb3_dsr.buffers.SequenceReplayBuffer`.
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"CnnPolicy": CnnPolicy, "DrQPolicy": DrQPolicy}
@@ -158,9 +154,8 @@ class DrQDSR(DrQ):
         self.old_actor = copy.deepcopy(self.actor).requires_grad_(False)
 
     def _dsr_lr(self) -> float:
-        if self.dsr_config.lr is not None:
-            return self.dsr_config.lr
-        return self.lr_schedule(self._current_progress_remaining)
+        lr = self.dsr_config.lr
+        return self.lr_schedule(self._current_progress_remaining) if lr is None else lr
 
     def _optimizers(self) -> list[th.optim.Optimizer]:
         optimizers = super()._optimizers()
@@ -175,12 +170,10 @@ class DrQDSR(DrQ):
         self.dsr_heads.train(True)
         update = self._joint_update if self.dsr_config.encoder_update == "joint" else self._separate_update
         for _ in range(gradient_steps):
-            # minibatches_per_step full updates (critic, actor, DSR, target) per gradient step: 1 in Algorithm 1,
-            # 2 in the authors' code ("reference" preset). All of them see the same _n_updates, as the authors'
-            # loop, which runs its update twice per agent step under one step counter, tests its
-            # "step % actor_update_freq" for both minibatches: the actor and the target, due every 2 gradient
-            # steps, are then updated twice on even steps and not on odd ones (0, 2, 0, 2 actor updates per
-            # train(1)), on average once per step as in DrQ.
+            # minibatches_per_step full updates per gradient step (Algorithm 1: 1; the "reference" preset: 2), all
+            # under one _n_updates, as the authors' loop tests "step % actor_update_freq" for both minibatches of
+            # a step: the actor and the target, due every 2 steps, are updated twice on even steps and not on odd
+            # ones (0, 2, 0, 2 actor updates per train(1)), on average once per step as in DrQ.
             for _ in range(self.dsr_config.minibatches_per_step):
                 # contiguous=False: overlapping views of each window's distinct frames, half the copying;
                 # the update only reads them (shifts and casts make new tensors).
@@ -194,9 +187,7 @@ class DrQDSR(DrQ):
     # --- the two updates, "separate" (Algorithm 1's order) and "joint", and the stages they share ---
 
     def _separate_update(self, windows: TransitionWindows, stats: TrainStats) -> None:
-        """Algorithm 1, lines 14-15 ("Train the Actor-Critic", then "Train the auxiliary task"): the critic's
-        update, the actor's, then the DSR loss on freshly shifted window encodings through the updated encoder,
-        stepped by ``dsr_optimizer`` (heads and encoder, with Adam state of its own)."""
+        """Algorithm 1, lines 14-15: the critic's update, the actor's, then the DSR step (the class docstring)."""
         cfg, batch, pad = self.dsr_config, windows.offsets.shape[0], self.augmentation_pad
         rows, offsets = th.arange(batch, device=self.device), windows.offsets
         n_q, n_target = self.n_q_augs, self.n_target_augs
@@ -240,8 +231,7 @@ class DrQDSR(DrQ):
         self._update_target_if_due()
 
     def _joint_update(self, windows: TransitionWindows, stats: TrainStats) -> None:
-        """Critic loss and DSR loss through shared encoder passes and one backward: one step of the critic
-        optimizer (encoder and Q heads) and of ``dsr_optimizer`` (heads only); then the actor and the target."""
+        """Critic loss and DSR loss through shared encoder passes and one backward; then the actor and the target."""
         cfg, batch, pad = self.dsr_config, windows.offsets.shape[0], self.augmentation_pad
         rows, offsets = th.arange(batch, device=self.device), windows.offsets
         n_q, n_target = self.n_q_augs, self.n_target_augs
