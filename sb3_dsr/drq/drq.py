@@ -41,13 +41,8 @@ def step(loss: th.Tensor, *optimizers: th.optim.Optimizer) -> None:
 
 
 def q_regression_loss(q_values: Sequence[th.Tensor], target_q: th.Tensor) -> th.Tensor:
-    """DrQ's critic regression: the batch-mean squared error to the target, summed over the Q heads and over
-    the augmented copies (a sum, not an average, over the copies, as in DrQ's paper and code).
-
-    :param q_values: one (M*B, 1) tensor per Q head, M copies of the B observations, copy-major.
-    :param target_q: (B, 1) targets, shared by all copies.
-    :return: a scalar, ``sum_heads sum_copies mean_b (Q - target)^2``.
-    """
+    """DrQ's critic regression ``sum_heads sum_copies mean_b (Q - target)^2`` (a sum, not an average, over the
+    copies, as in DrQ's paper and code) of one (M*B, 1) tensor per Q head, copy-major, against (B, 1) targets."""
     loss = target_q.new_zeros(())
     for q in q_values:
         squared_error = (q.view(-1, target_q.shape[0]) - target_q.view(1, -1)).square()  # (M, B)
@@ -64,16 +59,13 @@ def refuse_sac_only_arguments(
     sde_sample_freq: int,
     use_sde_at_warmup: bool,
 ) -> None:
-    """Refuse the SAC arguments that cannot work here; each refusal names the argument and what to pass instead.
-
-    At SAC's defaults they are accepted, so code and rl-zoo3 configurations written for SAC keep working.
-    """
+    """Refuse the SAC arguments that cannot work here, naming each and what to pass instead; at SAC's defaults
+    they are accepted, so code and rl-zoo3 configurations written for SAC keep working."""
     refusals = []
     if optimize_memory_usage and (replay_buffer_class is None or issubclass(replay_buffer_class, SequenceReplayBuffer)):
         refusals.append(
             "optimize_memory_usage=True is unnecessary: the default SequenceReplayBuffer already stores each frame "
-            "once (about one frame per transition; SB3's optimize_memory_usage=True still keeps a full stack). "
-            "Leave optimize_memory_usage=False."
+            "once (SB3's optimize_memory_usage=True still keeps a full stack). Leave optimize_memory_usage=False."
         )
     if n_steps != 1:
         refusals.append(
@@ -82,9 +74,8 @@ def refuse_sac_only_arguments(
         )
     if use_sde:
         refusals.append(
-            "use_sde=True is not supported: there is no gSDE here, the actor is a squashed Gaussian whose log-std "
-            "the network outputs (log_std_bounds). Pass use_sde=False; for extra exploration noise pass "
-            "action_noise (e.g. NormalActionNoise)."
+            "use_sde=True is not supported: there is no gSDE here, the network outputs the actor's log-std "
+            "(log_std_bounds). Pass use_sde=False; for more exploration noise pass action_noise (NormalActionNoise)."
         )
     if sde_sample_freq != -1:
         refusals.append(
@@ -93,8 +84,8 @@ def refuse_sac_only_arguments(
         )
     if use_sde_at_warmup:
         refusals.append(
-            "use_sde_at_warmup=True is a gSDE option and gSDE is not supported: the learning_starts warm-up "
-            "steps take uniform random actions. Remove it (leave use_sde_at_warmup=False)."
+            "use_sde_at_warmup=True is a gSDE option and gSDE is not supported (the warm-up steps take uniform "
+            "random actions). Remove it (leave use_sde_at_warmup=False)."
         )
     if refusals:
         raise ValueError(f"{algorithm}: " + " ".join(refusals))
@@ -117,35 +108,22 @@ class DrQ(SAC):
     :param learning_starts: random-action steps before learning (DrQ: 1000).
     :param batch_size: minibatch size (Table A1: 256).
     :param tau: EMA rate of the target critic, encoder included (DrQ: 0.01).
-    :param gamma: discount factor.
-    :param train_freq: update the model every ``train_freq`` steps.
-    :param gradient_steps: gradient steps per rollout (-1: as many as environment steps).
-    :param action_noise: optional action noise (SAC does not need it).
     :param replay_buffer_class: defaults to :class:`~sb3_dsr.buffers.SequenceReplayBuffer` (each frame stored once).
-    :param replay_buffer_kwargs: keyword arguments of the replay buffer.
     :param ent_coef: entropy coefficient; "auto_0.1" learns it from the initial temperature 0.1 (Table A1).
     :param target_update_interval: gradient steps between target updates (DrQ: 2).
     :param actor_update_interval: gradient steps between actor and temperature updates (DrQ: 2).
-    :param target_entropy: target entropy of the temperature loss ("auto": -dim(A)).
     :param n_target_augs: K, augmented copies of the next observation averaged in the critic target.
     :param n_q_augs: M, augmented copies of the observation in the critic loss.
     :param augmentation_pad: random-shift padding in pixels (0 disables the augmentation).
-    :param ent_coef_betas: Adam betas of the temperature optimiser: beta1 = 0.5, the DSR authors' code's (DrQ's code
-        and SB3's SAC use Adam's default 0.9).
-    :param optimize_memory_usage: SAC's argument, accepted at its default False; True is refused with the default
-        buffer (it already stores each frame once) and passed on to an SB3 ``replay_buffer_class``.
-    :param n_steps: SAC's n-step returns: only 1 (the default) is accepted.
-    :param use_sde: SAC's gSDE switch: only False (the default) is accepted.
-    :param sde_sample_freq: a gSDE option: only -1 (the default) is accepted.
-    :param use_sde_at_warmup: a gSDE option: only False (the default) is accepted.
-    :param stats_window_size: window for the rollout statistics.
-    :param tensorboard_log: TensorBoard log directory.
-    :param policy_kwargs: policy arguments (``net_arch``, ``features_dim``, ``encoder_kwargs`` with ``precision``
-        "auto"/"fp32"/"bf16", ``channels_last``, ``use_tanh``).
-    :param verbose: verbosity level.
-    :param seed: random seed.
-    :param device: "auto", "cpu" or "cuda".
-    :param _init_setup_model: build the networks at construction.
+    :param ent_coef_betas: Adam betas of the temperature optimiser (beta1 = 0.5, the DSR authors'; DrQ, SAC: 0.9).
+    :param optimize_memory_usage: True is refused with the default buffer (it stores each frame once).
+    :param n_steps: SAC's n-step returns, accepted at 1 only.
+    :param use_sde: accepted at False only (no gSDE here); likewise ``sde_sample_freq=-1``, ``use_sde_at_warmup=False``.
+    :param policy_kwargs: :class:`~sb3_dsr.drq.policies.DrQPolicy`'s arguments.
+
+    The other arguments are SAC's (``gamma``, ``train_freq``, ``gradient_steps``, ``action_noise``,
+    ``replay_buffer_kwargs``, ``target_entropy``, ``stats_window_size``, ``tensorboard_log``, ``verbose``,
+    ``seed``, ``device``, ``_init_setup_model``).
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"CnnPolicy": CnnPolicy, "DrQPolicy": DrQPolicy}
@@ -231,10 +209,8 @@ class DrQ(SAC):
             raise ValueError(f"n_target_augs and n_q_augs must be >= 1, got K={n_target_augs}, M={n_q_augs}")
         if actor_update_interval < 1 or target_update_interval < 1:
             raise ValueError("actor_update_interval and target_update_interval must be >= 1")
-        self.actor_update_interval = actor_update_interval
-        self.n_target_augs = n_target_augs
-        self.n_q_augs = n_q_augs
-        self.augmentation_pad = augmentation_pad
+        self.actor_update_interval, self.augmentation_pad = actor_update_interval, augmentation_pad
+        self.n_target_augs, self.n_q_augs = n_target_augs, n_q_augs
         self.ent_coef_betas = tuple(ent_coef_betas)
         if _init_setup_model:
             self._setup_model()
@@ -263,12 +239,8 @@ class DrQ(SAC):
     # algorithm shares and none overrides.
 
     def augment(self, observations: th.Tensor, n_copies: int) -> th.Tensor:
-        """(B, C, H, W) -> (n_copies * B, C, h, w): ``n_copies`` independent random shifts of each image (with
-        ``augmentation="crop"``, a baseline's option: random ``crop_size`` windows), copy-major.
-
-        The copies are read straight from ``observations`` (no repeated copy is made) and come out in the
-        encoder's channels_last layout.
-        """
+        """(B, C, H, W) -> (n_copies * B, C, h, w), copy-major, channels_last: ``n_copies`` independent random
+        shifts of each image (with a baseline's ``augmentation="crop"``: random ``crop_size`` windows)."""
         if self.augmentation == "crop":
             return cropped_copies(observations, self.crop_size, n_copies)
         if self.augmentation_pad == 0 and n_copies == 1:
@@ -292,9 +264,7 @@ class DrQ(SAC):
         reads the online latents there too, the DSR authors' code)."""
         with th.no_grad():
             next_latent = self.policy.encoder(next_obs_aug)
-            if not target_encoder:
-                return next_latent, next_latent
-            return next_latent, self.critic_target.encoder(next_obs_aug)
+            return next_latent, self.critic_target.encoder(next_obs_aug) if target_encoder else next_latent
 
     def _target_q(
         self,
@@ -304,12 +274,8 @@ class DrQ(SAC):
         dones: th.Tensor,
         ent_coef: th.Tensor,
     ) -> th.Tensor:
-        """Soft Bellman target averaged over the K augmentations (DrQ eq. 3).
-
-        next_latent: (K*B, L) online encoding of the K shifted next observations (drives the next action);
-        next_target_latent: (K*B, L) the target encoder's encoding of the same images;
-        rewards, dones: (B, 1). Returns (B, 1), without gradient.
-        """
+        """Soft Bellman target (B, 1), without gradient, averaged over the K augmentations (DrQ eq. 3): the next
+        actions from ``next_latent`` (K*B, L), the target Q heads on ``next_target_latent`` of the same images."""
         with th.no_grad():
             next_actions, next_log_prob = self.actor.action_log_prob(next_latent)  # (K*B, A), (K*B, 1)
             target_q = th.cat(self.critic_target.q_values(next_target_latent, next_actions), dim=1)  # (K*B, n_q)
@@ -318,10 +284,7 @@ class DrQ(SAC):
             return rewards + (1.0 - dones) * self.gamma * next_v
 
     def _critic_loss(self, latent: th.Tensor, actions: th.Tensor, target_q: th.Tensor) -> th.Tensor:
-        """DrQ's critic loss, :func:`q_regression_loss` of the Q heads on the M copies.
-
-        latent: (M*B, L) with gradient into the encoder; actions: (B, A); target_q: (B, 1).
-        """
+        """DrQ's critic loss: :func:`q_regression_loss` of the Q heads on (M*B, L) latents, (B, A) actions."""
         n_copies = latent.shape[0] // actions.shape[0]
         return q_regression_loss(self.critic.q_values(latent, actions.repeat(n_copies, 1)), target_q)
 
@@ -338,9 +301,8 @@ class DrQ(SAC):
             stats.add(self._n_updates, ent_coef_loss=ent_coef_loss)
 
     def _update_target_if_due(self) -> None:
-        """Every ``target_update_interval`` steps, the target critic's EMA: encoder and Q heads at ``tau`` (DrQ's),
-        or with ``encoder_tau`` (CURL's and PAD's two rates) the Q heads at ``tau`` and the encoder at
-        ``encoder_tau``; BatchNorm running statistics are copied, not averaged, as SAC does (SB3 issue #996)."""
+        """Every ``target_update_interval`` steps, the target critic's EMA at ``tau`` (the encoder at ``encoder_tau``
+        when set: CURL's and PAD's two rates); BatchNorm statistics are copied, as SAC does (SB3 issue #996)."""
         if not self._is_due(self.target_update_interval):
             return
         if self.encoder_tau is None:
@@ -393,9 +355,8 @@ class DrQ(SAC):
         dones: th.Tensor,
         stats: TrainStats,
     ) -> None:
-        """DrQ's gradient step on augmented images (copy-major: ``obs_aug`` holds M copies of the B observations,
-        ``next_obs_aug`` K copies of the next ones): the critic's update, the actor's when due, the target's when
-        due. CURL and PAD call it, then their auxiliary update on the same images."""
+        """DrQ's gradient step on M (K) copy-major augmented copies of the (next) observations: the critic's
+        update, the actor's and the target's when due. CURL and PAD call it, then their auxiliary update."""
         batch = actions.shape[0]
         ent_coef = self._current_ent_coef()
         latent = self.policy.encoder(obs_aug)  # (M*B, L), trains the encoder
