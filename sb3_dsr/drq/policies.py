@@ -30,12 +30,9 @@ PRECISIONS = ("auto", "fp32", "bf16")
 
 
 def resolve_autocast_dtype(precision: str, device: th.device) -> th.dtype | None:
-    """The autocast dtype for ``precision`` on ``device``, or None for plain fp32.
-
-    ``"auto"`` picks bf16 where the hardware runs it natively (CPU with AMX/AVX512-BF16, CUDA with
-    bf16 support) because it measured faster there (see ``make bench-speed``), and fp32 elsewhere; on CPU only
-    while the CPU fast path is on (:mod:`sb3_dsr.common.cpu_fast`, ``SB3_DSR_CPU_FAST_PATH=0`` switches it off).
-    """
+    """The autocast dtype for ``precision`` on ``device``, or None for plain fp32. ``"auto"`` picks bf16 where
+    the hardware runs it natively (where it measured faster, ``make bench-speed``): on CUDA with bf16 support, on
+    CPU with AMX/AVX512-BF16 while the fast path (:mod:`sb3_dsr.common.cpu_fast`) is on."""
     if precision not in PRECISIONS:
         raise ValueError(f"Unknown precision {precision!r}: choose one of {PRECISIONS}")
     if precision == "fp32":
@@ -51,12 +48,9 @@ def resolve_autocast_dtype(precision: str, device: th.device) -> th.dtype | None
 
 def orthogonal_init(module: nn.Module) -> None:
     """DrQ's initialisation: orthogonal weights (ReLU gain for convolutions), zero biases."""
-    if isinstance(module, nn.Linear):
-        nn.init.orthogonal_(module.weight.data)
-        if module.bias is not None:
-            module.bias.data.zero_()
-    elif isinstance(module, nn.Conv2d):
-        nn.init.orthogonal_(module.weight.data, nn.init.calculate_gain("relu"))
+    if isinstance(module, nn.Linear | nn.Conv2d):
+        gain = nn.init.calculate_gain("relu") if isinstance(module, nn.Conv2d) else 1.0
+        nn.init.orthogonal_(module.weight.data, gain)
         if module.bias is not None:
             module.bias.data.zero_()
 
@@ -65,25 +59,18 @@ class PixelEncoder(BaseFeaturesExtractor):
     """DrQ's encoder: Conv(C->32, 3x3, stride 2), 3x Conv(32->32, 3x3), ReLU after each, then
     Linear -> ``features_dim``, LayerNorm and (optionally) tanh.
 
-    uint8 inputs are pixel values in [0, 255] and are scaled to [0, 1]; float inputs are taken as already
-    scaled (what SB3's own policies pass to a features extractor, so this class also plugs into stock SAC).
-    The scaling is folded into the first convolution's weights (conv(x / 255, W) = conv(x, W / 255)): the
-    pixels are cast once, straight into the compute dtype and layout, and never multiplied.
+    uint8 inputs are pixel values in [0, 255], scaled to [0, 1] by folding 1/255 into the first convolution's
+    weights (the pixels are cast once, never multiplied); float inputs are taken as already scaled (what SB3's
+    policies pass to a features extractor, so it also plugs into stock SAC). The flattened feature map is read
+    in (H, W, C) order, a view of channels_last activations; the projection's weight columns follow it.
 
-    The flattened feature map is read in (H, W, C) order, which for channels_last activations is a view
-    (no copy); the projection's weight columns follow that order.
-
-    :param observation_space: channel-first image space (C, H, W).
     :param features_dim: latent size (Table A1: 50).
-    :param n_filters: channels of every convolution.
-    :param n_conv_layers: number of convolutions (the first has stride 2).
     :param use_tanh: DrQ squashes the latent with tanh; the authors' DSR code does not.
-    :param precision: "auto" (bf16 autocast where the hardware has it, else fp32), "fp32" or "bf16".
-        Only the convolutions and the projection run in bf16; LayerNorm and the output are fp32.
+    :param precision: "auto" (:func:`resolve_autocast_dtype`), "fp32" or "bf16": the convolutions and the
+        projection; LayerNorm and the output are fp32.
     :param channels_last: keep convolution weights and activations in NHWC layout (faster with oneDNN and cuDNN).
-    :param fused_conv_relu: on CPU with channels_last, fuse each ReLU into its convolution (oneDNN post-op,
-        :func:`sb3_dsr.common.cpu_fast.conv_relu`) while the CPU fast path is on; ``False`` runs them as two
-        operations. Both compute the same function.
+    :param fused_conv_relu: on CPU with channels_last, fuse each ReLU into its convolution
+        (:func:`sb3_dsr.common.cpu_fast.conv_relu`, the same function) while the CPU fast path is on.
     """
 
     def __init__(
@@ -134,12 +121,8 @@ class PixelEncoder(BaseFeaturesExtractor):
         return observations.to(dtype=dtype, memory_format=memory_format)
 
     def feature_map(self, observations: th.Tensor, n_layers: int | None = None) -> th.Tensor:
-        """The last convolution's activations (B, C', H', W') in the compute dtype.
-
-        :param observations: (B, C, H, W) pixels.
-        :param n_layers: run only the first ``n_layers`` convolutions (the trunk that PAD's self-supervised head
-            shares); None runs all of them.
-        """
+        """The last convolution's activations (B, C', H', W') in the compute dtype, of the first ``n_layers``
+        convolutions (the trunk that PAD's self-supervised head shares) or of all of them."""
         dtype = self.compute_dtype(observations.device)
         x = self.scale_input(observations, dtype)
         fused = self.fused_conv_relu and self.channels_last and cpu_fast.can_fuse(x)
@@ -147,9 +130,7 @@ class PixelEncoder(BaseFeaturesExtractor):
             weight = conv.weight.to(dtype)
             if i == 0 and observations.dtype == th.uint8:
                 weight = weight * (1.0 / 255.0)
-            bias = conv.bias.to(dtype)
-            stride = conv.stride[0]
-            x = conv_relu(x, weight, bias, stride, fused)
+            x = conv_relu(x, weight, conv.bias.to(dtype), conv.stride[0], fused)
         return x
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
@@ -181,21 +162,12 @@ def save_policy_atomically(policy: BasePolicy, path: str | pathlib.Path | io.Buf
 
 
 class DrQActor(BasePolicy):
-    """Squashed Gaussian policy on the latent: MLP -> (mean, log_std), log_std squashed into bounds.
+    """Squashed Gaussian policy on the latent: MLP -> (mean, log_std), log_std squashed into ``log_std_bounds``.
 
-    It takes latents, not pixels: the encoder belongs to the critic and the actor reads it detached. Like
-    SAC's actor it is an SB3 policy, but on the latent space ``Box(-inf, inf, (features_dim,))``:
-    ``predict(latents)``, ``save(path)`` and ``DrQActor.load(path)`` work as for SAC's actor with latents in
-    place of observations. To act from pixels, use :class:`DrQPolicy` (``predict``, ``save``, ``load``),
-    which holds the encoder too; ``policy.actor.predict(policy.encode(obs))`` gives the same actions.
-
-    :param features_dim: size of the latent it reads.
-    :param action_dim: action dimension.
-    :param net_arch: hidden layers of the MLP.
-    :param activation_fn: activation of the MLP.
-    :param log_std_bounds: the log standard deviation is squashed smoothly into these bounds.
-    :param action_space: the environment's action space, which ``predict`` rescales to
-        (default: ``[-1, 1]^action_dim``).
+    An SB3 policy on the latent space ``Box(-inf, inf, (features_dim,))`` (the encoder belongs to the critic):
+    ``predict``, ``save`` and ``load`` work as for SAC's actor with latents for observations, and ``predict``
+    rescales to ``action_space`` (default ``[-1, 1]^action_dim``). To act from pixels use :class:`DrQPolicy`;
+    ``policy.actor.predict(policy.encode(obs))`` gives the same actions.
     """
 
     def __init__(
@@ -255,9 +227,7 @@ class DrQActor(BasePolicy):
             action_space=self.action_space,
         )
 
-    def save(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
-        """SB3's ``save``, written through a temporary file and an atomic rename."""
-        save_policy_atomically(self, path)
+    save = save_policy_atomically
 
 
 class DrQCritic(nn.Module):
@@ -343,29 +313,16 @@ def _with_fused_adam(optimizer_class: type[th.optim.Optimizer], kwargs: dict[str
 class DrQPolicy(BasePolicy):
     """Actor, critic (owning the encoder) and the EMA target critic of DrQ.
 
-    :param observation_space: stacked uint8 frames (C, H, W).
-    :param action_space: Box action space.
-    :param lr_schedule: learning rate schedule for the actor and critic optimisers.
     :param net_arch: hidden layers of the actor and of each Q head (default: two layers of 1024), or, as in
-        SAC, ``dict(pi=[...], qf=[...])`` for different actor and Q-head layers.
-    :param activation_fn: activation of the MLPs.
+        SAC, ``dict(pi=[...], qf=[...])``.
     :param features_dim: latent size of the encoder.
     :param encoder_kwargs: extra :class:`PixelEncoder` arguments (``use_tanh``, ``precision``, ``channels_last`` ...).
-    :param n_critics: number of Q heads.
-    :param log_std_bounds: bounds of the actor's log standard deviation.
-    :param optimizer_class: optimiser of actor and critic.
-    :param optimizer_kwargs: its keyword arguments. With Adam and neither ``fused`` nor ``foreach`` given, the
-        fused implementation is used (one kernel per step instead of one per parameter and operation).
-    :param use_sde: must be False (SB3's off-policy base passes it).
-    :param normalize_images: must be True (SB3 saves it with the constructor arguments): the encoder always
-        receives the raw uint8 pixels and scales them to [0, 1] itself.
-    :param encoder_class: the pixel encoder, :class:`PixelEncoder` by default; any
-        ``BaseFeaturesExtractor`` subclass built as ``encoder_class(observation_space, features_dim,
-        **encoder_kwargs)`` that maps the uint8 batch (B, C, H, W) to (B, features_dim). The critic owns it and
-        the target critic keeps an EMA copy; BatchNorm running statistics are copied to the target on each
-        target update, as SAC does.
-    :param sac_only_kwargs: SAC policy arguments that have no counterpart here (``features_extractor_class``,
-        ``share_features_extractor``, gSDE options ...): refused with the alternative in the message.
+    :param optimizer_kwargs: with Adam and neither ``fused`` nor ``foreach`` given, the fused Adam is used.
+    :param use_sde: must be False; ``normalize_images`` must be True (SB3 passes and saves both).
+    :param encoder_class: :class:`PixelEncoder` by default; any ``BaseFeaturesExtractor`` subclass built as
+        ``encoder_class(observation_space, features_dim, **encoder_kwargs)`` that maps the uint8 batch
+        (B, C, H, W) to (B, features_dim) (BatchNorm statistics are copied to the target, as SAC does).
+    :param sac_only_kwargs: SAC policy arguments without a counterpart here, refused naming the alternative.
     """
 
     actor: DrQActor
@@ -435,9 +392,7 @@ class DrQPolicy(BasePolicy):
             self.features_dim, action_dim, self.actor_arch, self.activation_fn, self.log_std_bounds, self.action_space
         )
         self.critic = self._make_critic()
-        self.critic_target = copy.deepcopy(self.critic)
-        self.critic_target.requires_grad_(False)
-        self.critic_target.train(False)
+        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False).train(False)
         self.actor.optimizer = self.optimizer_class(self.actor.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
         self.critic.optimizer = self.optimizer_class(
             self.critic.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
@@ -486,9 +441,7 @@ class DrQPolicy(BasePolicy):
         self.critic.train(mode)
         self.training = mode
 
-    def save(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
-        """SB3's ``save`` (``DrQPolicy.load`` reads it), written through a temporary file and an atomic rename."""
-        save_policy_atomically(self, path)
+    save = save_policy_atomically  # DrQPolicy.load reads it
 
 
 CnnPolicy = DrQPolicy
