@@ -21,19 +21,16 @@ def shifted_copies(
 ) -> th.Tensor:
     """Shifted copies of chosen images: replicate-pad by ``pad`` pixels, crop back at a random offset.
 
-    A replicate pad followed by a crop at offset ``s`` in ``[0, 2 * pad]`` reads the source pixel
-    ``clamp(i + s - pad, 0, size - 1)``, so every copy is one row and one column index per pixel: the whole
-    batch is a single indexing operation, without a padded copy and in any dtype (uint8 included). The
-    indexing reads the images as (H, W, C) and writes the copies contiguously in that order, so the result
-    is in ``channels_last`` memory layout: what the encoder's convolutions read, with no layout change later.
+    A replicate pad and a crop at offset ``s`` in ``[0, 2 * pad]`` read the source pixel
+    ``clamp(i + s - pad, 0, size - 1)``: the whole batch is one indexing operation, without a padded copy, in
+    any dtype, written in (H, W, C) order, so the result is channels_last (what the encoder's convolutions read).
 
     :param images: (*lead, C, H, W) images, any dtype and strides (e.g. an overlapping view of a window).
-    :param index: one (n,) index tensor per leading dimension naming the source of each copy (an image may
-        be copied several times, each copy with its own shift); ``None`` copies every image of a (B, C, H, W)
-        batch once.
+    :param index: one (n,) index tensor per leading dimension naming the source of each copy (an image may be
+        copied several times); ``None`` copies every image of a (B, C, H, W) batch once.
     :param pad: the largest shift in pixels (DrQ: 4); 0 copies without shifting.
-    :param shifts: optional (n, 2) integer shifts in ``[-pad, pad]`` (row, column); drawn when ``None``. Giving
-        the same shift and source twice yields two equal copies (used to show one image to two encoders).
+    :param shifts: optional (n, 2) integer (row, column) shifts in ``[-pad, pad]``, drawn when ``None`` (the
+        same shift and source twice give two equal copies: one image shown to two encoders).
     :param generator: optional torch generator on the images' device, for reproducible shifts.
     :return: (n, C, H, W), same dtype and device, channels_last memory layout.
     """
@@ -61,13 +58,8 @@ def shifted_copies(
 
 
 def random_shift(images: th.Tensor, pad: int = 4, generator: th.Generator | None = None) -> th.Tensor:
-    """DrQ's random shift of a (B, C, H, W) batch: every image shifted independently by up to ``pad`` pixels.
-
-    :param images: (B, C, H, W) batch, any dtype, on any device.
-    :param pad: the largest shift in pixels (DrQ: 4).
-    :param generator: optional torch generator on the images' device, for reproducible shifts.
-    :return: the shifted batch, same shape, dtype and device (channels_last memory layout).
-    """
+    """DrQ's random shift of a (B, C, H, W) batch, every image independently by up to ``pad`` pixels (the
+    :func:`shifted_copies` of each image once)."""
     if images.dim() != 4:
         raise ValueError(f"random_shift expects a (B, C, H, W) batch, got shape {tuple(images.shape)}")
     return shifted_copies(images, None, pad, generator=generator)
@@ -88,18 +80,13 @@ def cropped_copies(
     offsets: th.Tensor | None = None,
     generator: th.Generator | None = None,
 ) -> th.Tensor:
-    """CURL's and PAD's random crop: ``n_copies`` independent windows of ``size`` from each image.
+    """CURL's and PAD's random crop: ``n_copies`` independent windows of ``size`` (one side or (h, w); the
+    references: 84 out of 100) from each image of a (B, C, H, W) batch, copy-major (copy ``k`` of image ``b`` is
+    row ``k * B + b``), in one indexing pass like :func:`shifted_copies`: (n_copies * B, C, h, w), channels_last.
 
-    The window's top-left corner is uniform in ``[0, H - h)`` x ``[0, W - w)``, the range of both references'
-    crop (``np.random.randint(0, crop_max)``, whose upper end is excluded); along a side no larger than the
-    crop the window starts at 0, as there. One indexing pass, no padded copy, as :func:`shifted_copies`.
-
-    :param images: (B, C, H, W) batch, any dtype, with H >= h and W >= w.
-    :param size: the crop, one side or (h, w) (the references: 84 out of 100).
-    :param n_copies: crops per image, copy-major: copy ``k`` of image ``b`` is row ``k * B + b``.
-    :param offsets: optional (n_copies * B, 2) integer (top, left) corners; drawn when ``None``.
-    :param generator: optional torch generator on the images' device, for reproducible crops.
-    :return: (n_copies * B, C, h, w), same dtype and device, channels_last memory layout.
+    The top-left corner is uniform in ``[0, H - h)`` x ``[0, W - w)``, as both references'
+    ``np.random.randint(0, crop_max)`` (0 along a side no larger than the crop), or given as the (n_copies * B, 2)
+    integer (top, left) ``offsets``; ``generator`` makes the crops reproducible.
     """
     if images.dim() != 4:
         raise ValueError(f"cropped_copies expects a (B, C, H, W) batch, got shape {tuple(images.shape)}")

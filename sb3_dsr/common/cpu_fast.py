@@ -1,33 +1,26 @@
 """The CPU fast path, in one module with one switch: bf16 where the CPU has it, oneDNN's fused convolution + ReLU,
 and (opt-in) glibc's malloc keeping freed memory.
 
-Everything here is an optimisation of the plain path, which computes the same function with public torch ops
-(``F.conv2d(...).relu_()`` in fp32); ``tests/library/test_cpu_fast.py`` runs both side by side.
+Each is an optimisation of the plain path, the same function in public torch ops (``F.conv2d(...).relu_()`` in
+fp32); ``tests/library/test_cpu_fast.py`` runs both side by side, docs/speed.md has the measurements.
 
-* :func:`cpu_has_native_bf16`: the probe behind ``precision="auto"`` (bf16 where oneDNN runs it natively, AMX or
-  AVX512-BF16, where it measured faster: docs/speed.md);
-* :func:`conv_relu`: ``ReLU(conv(x))``, with the ReLU fused into oneDNN's convolution on CPU (:class:`ConvReLU`,
-  a custom autograd function over oneDNN's ``_convolution_pointwise``, the op torch.compile uses on CPU; the
-  fused forward saves one pass over the activations, the largest tensors of the step);
-* :func:`reuse_freed_memory`: an explicit, process-wide opt-in (see below). The algorithms never call it; the
-  rl-zoo3 runs of :mod:`sb3_dsr.zoo` do, since they own their process.
+* :func:`cpu_has_native_bf16`: the probe behind ``precision="auto"`` (bf16 where oneDNN runs it natively);
+* :func:`conv_relu`: ``ReLU(conv(x))``, fused on CPU by :class:`ConvReLU` over oneDNN's
+  ``_convolution_pointwise`` (the op torch.compile uses on CPU), saving one pass over the activations;
+* :func:`reuse_freed_memory`: an explicit, process-wide opt-in that the algorithms never call (see below).
 
 **The switch.** ``SB3_DSR_CPU_FAST_PATH=0`` in the environment (read at import), or :func:`set_enabled`
-``(False)``, turns the first two off: ``precision="auto"`` then resolves to fp32 on CPU and every convolution
-runs unfused. It is read when an encoder first runs on a device (the encoder caches its compute dtype). On CUDA
-the switch changes nothing (bf16 there follows ``torch.cuda.is_bf16_supported()``).
+``(False)``, turns the first two off (``precision="auto"`` is then fp32 on CPU) for encoders that have not run
+on a device yet (each caches its compute dtype). On CUDA it changes nothing.
 
-**Malloc.** A training step allocates and frees tensors of tens of megabytes (activations, their gradients,
-shifted image batches). glibc serves allocations above its mmap threshold (at most 32 MB) with fresh ``mmap``
-pages and returns them on ``free``, so every step faults in and zeroes the same memory again; on a virtual
-machine that costs more than the arithmetic of the elementwise passes (measured with
-``benchmarks/bench_speed.py``: docs/speed.md). :func:`reuse_freed_memory` sets glibc's malloc to serve large
-blocks from the heap and keep what is freed (``M_MMAP_MAX = 0``, a trim threshold of 2 GiB), as CUDA's caching
-allocator keeps GPU memory; the process's resident memory then stays at its peak instead of shrinking between
-steps. It is process-wide, so a library does not decide it: call it once in your own training script
-(``from sb3_dsr.common.cpu_fast import reuse_freed_memory; reuse_freed_memory()``). ``python -m sb3_dsr.zoo``
-and ``python -m rl_zoo3.train`` runs of the sb3-dsr algorithms call it on CPU; ``SB3_DSR_MALLOC_TUNING=0``
-leaves malloc alone there (or use jemalloc/tcmalloc through ``LD_PRELOAD``, which does the same job).
+**Malloc.** A training step allocates and frees tensors of tens of megabytes; glibc serves those above its mmap
+threshold with fresh ``mmap`` pages and returns them on ``free``, so every step faults in and zeroes the same
+memory again, which on a virtual machine costs more than the elementwise arithmetic. :func:`reuse_freed_memory`
+makes glibc serve large blocks from the heap and keep what is freed (``M_MMAP_MAX = 0``, a 2 GiB trim
+threshold), as CUDA's caching allocator does; resident memory then stays at its peak. Being process-wide, it is
+for your own training script to call; ``python -m sb3_dsr.zoo`` and ``python -m rl_zoo3.train`` runs of the
+sb3-dsr algorithms call it on CPU unless ``SB3_DSR_MALLOC_TUNING=0`` (jemalloc or tcmalloc through
+``LD_PRELOAD`` do the same job).
 """
 
 from __future__ import annotations
@@ -90,11 +83,8 @@ def fused_conv_relu_available() -> bool:
 
 
 class ConvReLU(th.autograd.Function):
-    """ReLU(conv(x)) with the ReLU fused into oneDNN's convolution (CPU; no padding, no dilation, one group).
-
-    The fused forward saves one pass over the activations; the backward is the standard one: the ReLU mask from
-    the saved output, then the convolution's backward.
-    """
+    """ReLU(conv(x)) fused into oneDNN's convolution (CPU; no padding, no dilation, one group); the backward is
+    the standard one: the ReLU mask from the saved output, then the convolution's backward."""
 
     @staticmethod
     def forward(ctx: Any, x: th.Tensor, weight: th.Tensor, bias: th.Tensor, stride: int) -> th.Tensor:
@@ -109,18 +99,10 @@ class ConvReLU(th.autograd.Function):
     def backward(ctx: Any, grad_out: th.Tensor) -> tuple[th.Tensor | None, ...]:
         x, weight, out = ctx.saved_tensors
         grad_pre = th.ops.aten.threshold_backward(grad_out, out, 0)
+        stride = [ctx.stride, ctx.stride]
+        # (grad, input, weight, bias sizes, stride, padding, dilation, transposed, output padding, groups, mask)
         grad_x, grad_w, grad_b = th.ops.aten.convolution_backward(
-            grad_pre,
-            x,
-            weight,
-            [weight.shape[0]],
-            [ctx.stride, ctx.stride],
-            [0, 0],
-            [1, 1],
-            False,
-            [0, 0],
-            1,
-            [ctx.needs_input_grad[0], ctx.needs_input_grad[1], ctx.needs_input_grad[2]],
+            grad_pre, x, weight, [weight.shape[0]], stride, [0, 0], [1, 1], False, [0, 0], 1, ctx.needs_input_grad[:3]
         )
         return grad_x, grad_w, grad_b, None
 
@@ -183,11 +165,8 @@ def set_malloc_reuse(enabled: bool) -> bool:
 
 
 def reuse_freed_memory() -> bool:
-    """Tune glibc's malloc to keep freed memory, process-wide (idempotent; an explicit opt-in, see the module's
-    docstring). Returns whether the setting is in effect.
-
-    Does nothing (returns False) off Linux/glibc, when ``SB3_DSR_MALLOC_TUNING=0``, or if ``mallopt`` refuses.
-    """
+    """Tune glibc's malloc to keep freed memory, process-wide (idempotent; see the module's docstring). Returns
+    whether it is in effect: False off Linux/glibc, with ``SB3_DSR_MALLOC_TUNING=0``, or if ``mallopt`` refuses."""
     global _applied
     if _applied is not None:
         return _applied
