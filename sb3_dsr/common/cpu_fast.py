@@ -63,17 +63,13 @@ def set_enabled(flag: bool) -> bool:
 
 
 @cache
-def _native_bf16() -> bool:
+def cpu_has_native_bf16() -> bool:
+    """True where oneDNN runs bf16 convolutions natively (AMX or AVX512-BF16). A property of the machine, not of
+    the switch (provenance records it as such)."""
     try:
         return bool(th.ops.mkldnn._is_mkldnn_bf16_supported())
     except (AttributeError, RuntimeError):
         return False
-
-
-def cpu_has_native_bf16() -> bool:
-    """True where oneDNN runs bf16 convolutions natively (AMX or AVX512-BF16). A property of the machine, not of
-    the switch (provenance records it as such)."""
-    return _native_bf16()
 
 
 @cache

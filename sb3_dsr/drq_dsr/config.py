@@ -63,13 +63,13 @@ class DSRConfig:
 
     The window convention: observations ``o_t .. o_{t+T}`` of one episode, actions ``a_t .. a_{t+T-1}``,
     rewards ``r_t .. r_{t+T-1}`` where ``r_t`` is the reward received for ``a_t`` (the paper's ``r_{t+1}``),
-    latents ``z_k = phi(aug(o_k))``.
+    latents ``z_k = phi(aug(o_k))``. A field's docstring gives the paper's reading first, then the authors'
+    code's (the ``"reference"`` preset's, ``PRESETS``).
     """
 
     # --- sequence and spectrum -------------------------------------------------------------------
     seq_len: int = 3
-    """T (Table A1; eq. 7-13): the inverse and reward targets are DTFTs of T actions / T rewards, and the
-    overshooting rollout goes T steps ahead."""
+    """T (Table A1; eq. 7-13): DTFT targets of T actions / T rewards, an overshooting rollout T steps ahead."""
 
     n_freqs: int = 20
     """k, the number of frequencies ``w = linspace(-pi, pi, k)`` (both ends) of the DTFT targets (eq. 9)."""
@@ -98,70 +98,56 @@ class DSRConfig:
 
     # --- distances ---------------------------------------------------------------------------------
     distance: str = "mse"
-    """``d`` of eq. 8, 12, 13, averaged over a sample's predicted values: ``"mse"`` (the paper's text) or
-    ``"smooth_l1"`` (the authors' code)."""
+    """``d`` of eq. 8, 12, 13, averaged over a sample's predicted values: ``"mse"`` or ``"smooth_l1"``."""
 
     phase_distance: str = "wrapped"
-    """How ``d`` compares DTFT phases (eq. 12-13): ``"wrapped"``, the angle difference wrapped into [-pi, pi)
-    (the paper is silent; on raw angles the inverse head cannot beat a constant), or ``"raw"`` (the authors')."""
+    """``d`` of the phase difference ``"wrapped"`` into [-pi, pi), as angles (eq. 12-13 are silent), or ``"raw"``."""
 
     # --- forward model (eq. 6-8, 14-15) --------------------------------------------------------------
     forward_objective: str = "seq"
-    """The KL terms of f_dm: ``"seq"``, J^seq of eq. 7-8 (the overshooting KL at t+T), or ``"one_and_seq"``,
-    J^one of eq. 6 (the one-step KL at t+1) plus J^seq (the authors' code)."""
+    """The KL terms of f_dm: J^seq of eq. 7-8 (the KL at t+T), or J^one of eq. 6 (the KL at t+1) + J^seq."""
 
     forward_target: str = "target_encoder"
-    """Input ``z_bar`` of the state model q in every KL term (eq. 6-7): ``"target_encoder"`` (the paper), the EMA
-    target encoder's latent without gradient, or ``"online"`` (the authors' code), with gradient."""
+    """``z_bar``, q's input in the KL terms (eq. 6-7): the EMA target encoder's latent, or the ``"online"`` one."""
 
     overshooting: str = "open_loop"
-    """The multi-step prediction p(z_{t+T} | z_t, a_{t:t+T-1}) of eq. 8: ``"open_loop"`` (the paper) rolls T
-    sampled steps from z_t; ``"reference"`` (the authors' code) rolls T-1 steps from the encoded z_{t+1}."""
+    """p(z_{t+T} | z_t, a_{t:t+T-1}) of eq. 8: T sampled steps from z_t, or T-1 from the encoded z_{t+1}."""
 
     kl_reduction: str = "sum"
-    """Reduction over the latent dimensions of the KL and the reconstruction NLL: ``"sum"`` (the multivariate
-    KL of eq. 8) or ``"mean"`` (the authors' code: a factor latent_dim smaller)."""
+    """The KL and the NLL over the latent dimensions: summed (the multivariate KL of eq. 8) or averaged."""
 
     std_parameterization: str = "softplus"
-    """Std of p and q: ``"softplus"``, ``min_std + softplus(x)`` (PlaNet's, whose overshooting eq. 14-15 adopt),
-    or ``"sigmoid"``, ``min_std + (10 - min_std) * sigmoid(x)`` (the authors' code)."""
+    """Std of p and q: ``min_std + softplus(x)`` (PlaNet's), or ``min_std + (10 - min_std) * sigmoid(x)``."""
 
     min_std: float = 0.1
     """Smallest std of p and q (PlaNet: 0.1; the authors' code: 1e-4); it bounds the KL and the NLL."""
 
     reconstruction: str = "nll"
-    """The reconstruction term of eq. 15 written out: ``"nll"``, the Gaussian -log q(z | z), or
-    ``"sample_distance"``, ``d(sample of q(z), z)`` (the authors' code)."""
+    """The reconstruction term of eq. 15 written out: the Gaussian -log q(z | z), or ``d(sample of q(z), z)``."""
 
     reconstruction_gradient: str = "state_model"
-    """What the reconstruction term trains: ``"state_model"``, q alone ("related to theta", eq. 15; else a
-    constant latent minimises it), or ``"state_model_and_encoder"`` (the authors' code)."""
+    """What it trains: q alone ("related to theta", eq. 15; else a constant latent minimises it), or q and phi."""
 
     reconstruction_latents: str = "window"
-    """The latents it reconstructs: ``"window"``, z_t .. z_{t+T-1} (the o_{t:t+T-1} of eq. 15), or ``"first"``,
-    z_t only (the authors' code)."""
+    """The latents it reconstructs: z_t .. z_{t+T-1} (the o_{t:t+T-1} of eq. 15), or z_t only."""
 
     # --- inverse and reward models (eq. 11-13) ---------------------------------------------------
     inverse_input: str = "pairs"
-    """Input of F_im (eq. 11): ``"pairs"``, agg(z_{t:t+T-1}, z_{t+1:t+T}) as both sequences concatenated (2T
-    latents), or ``"window"``, z_t .. z_{t+T} concatenated (T+1 latents, the authors' code)."""
+    """Input of F_im (eq. 11): agg(z_{t:t+T-1}, z_{t+1:t+T}) as 2T concatenated latents, or z_t .. z_{t+T}."""
 
     reward_seq_len: int | None = None
-    """Tr, the latents and actions F_rm sees (eq. 13): ``None`` = T (the paper); the authors' code uses T+1 = 4.
-    Its target is always the DTFT of the T rewards."""
+    """Tr, the latents and actions F_rm sees (eq. 13): ``None`` = T, or 4 = T+1; its target is the T rewards'."""
 
     reward_discount: float = 1.0
-    """Rewards are multiplied by ``reward_discount ** n`` (n = 0 .. T-1) before the DTFT (eq. 13): 1.0 in the
-    paper, 0.8 in the authors' code."""
+    """Rewards times ``reward_discount ** n`` (n = 0 .. T-1) before the DTFT (eq. 13): 1.0, or 0.8."""
 
     reward_discount_gamma: bool = False
     """Also multiply them by ``gamma ** n`` (the authors' replay buffer does); the paper does not."""
 
     # --- adaptive factor (eq. 16-17) -------------------------------------------------------------
     adaptive_pi_old: str = "previous_actor"
-    """pi_old of eq. 17 (deterministic actions at z_t): ``"previous_actor"``, the actor before its latest
-    update; ``"ema_actor"``, an EMA of its weights (``adaptive_ema_tau``); ``"buffer_action"``, the stored a_t
-    (the authors' code). With c = 0.6 all but the last keep delta at 1 + eps (docs/algorithms.md)."""
+    """pi_old of eq. 17 at z_t: the actor before its latest update, an EMA of it (``adaptive_ema_tau``), or the
+    buffer's a_t. With c = 0.6 all but the last keep delta at 1 + eps (docs/algorithms.md)."""
 
     adaptive_ema_tau: float = 0.01
     """EMA rate of the ``"ema_actor"`` old policy per actor update (the target critic's rate, DrQ: 0.01)."""
@@ -170,34 +156,28 @@ class DSRConfig:
     """c of eq. 17, the "scaling hyperparameter" (Table A1: 0.6; the authors' code: 0.06)."""
 
     adaptive_eps: float = 0.2
-    """epsilon of eq. 16; the paper gives none, 0.2 is PPO's customary clip range (which the min/clip form
-    mirrors). min(rho, clip(rho, 1-eps, 1+eps)) = min(rho, 1+eps)."""
+    """epsilon of eq. 16 (the paper gives none; PPO's customary clip range). Note min(rho, clip(rho, 1-eps,
+    1+eps)) = min(rho, 1+eps)."""
 
     adaptive_clip: str = "paper"
-    """``"paper"``: delta = min(rho, clip(rho, 1-eps, 1+eps)) (eq. 16); ``"reference"``: every ratio
-    |c / (pi_new - pi_old)| clamped to [0, 1.5] before the mean over action dimensions (the authors' code)."""
+    """delta = min(rho, clip(rho, 1-eps, 1+eps)) (eq. 16), or each ratio clamped to [0, 1.5] before the mean."""
 
     adaptive_timing: str = "before_actor_update"
-    """When delta is computed on the window starts z_t: ``"before_actor_update"``, on the DSR loss's latents,
-    or ``"after_actor_update"``, on the DSR pass (the authors' code; needs ``encoder_update="separate"``)."""
+    """delta before the actor's update, on the DSR loss's latents, or after it (needs ``"separate"`` updates)."""
 
     # --- how the encoder is updated ---------------------------------------------------------------
     encoder_update: str = "separate"
-    """``"separate"`` (Algorithm 1, lines 14-15; the authors' two Adams on the encoder): the critic's, the
-    actor's, then the DSR step; ``"joint"``: one backward of both losses. ``DrQDSR`` documents both."""
+    """The DSR step after the actor-critic's (Algorithm 1), or one backward of both losses (``DrQDSR``)."""
 
     critic_target_encoder: str = "target"
-    """Encoder of the critic's Bellman target: ``"target"`` (DrQ: the EMA target critic's) or ``"online"``
-    (the authors' code: the online encoder without gradient, with the EMA Q heads)."""
+    """Encoder of the critic's Bellman target: the EMA target critic's (DrQ), or the online one, without gradient."""
 
     encoder_tanh: bool | None = None
-    """Squash the latent with tanh: ``None`` keeps the policy's setting (DrQ's has tanh); ``False`` builds the
-    encoder without (the authors' code)."""
+    """Squash the latent with tanh: ``None`` keeps the policy's setting (DrQ's: True); False, the authors' code."""
 
     # --- update schedule and sizes ---------------------------------------------------------------
     minibatches_per_step: int = 1
-    """Critic + actor + DSR updates per gradient step (Algorithm 1: 1; the authors' code: 2), all under one
-    step count (``DrQDSR.train`` explains what that does to the actor's schedule)."""
+    """Critic + actor + DSR updates per gradient step (Algorithm 1: 1; the authors' code: 2; ``DrQDSR.train``)."""
 
     hidden_dim: int = 512
     """Hidden width of the Fourier heads F_im and F_rm (Linear -> LayerNorm -> ReLU -> Linear)."""
@@ -206,8 +186,7 @@ class DSRConfig:
     """Hidden width of the Gaussian transition p(z'|z,a) and state model q(z) (eq. 14-15)."""
 
     lr: float | None = None
-    """Learning rate of the DSR optimizer (``DrQDSR.dsr_optimizer``); ``None`` = the algorithm's rate and
-    schedule (Table A1 and the authors' code: 5e-4)."""
+    """Learning rate of ``DrQDSR.dsr_optimizer``; ``None`` = the algorithm's rate and schedule (Table A1: 5e-4)."""
 
     # ------------------------------------------------------------------------------------------------
     def __post_init__(self) -> None:
