@@ -245,8 +245,7 @@ class DrQ(SAC):
             return cropped_copies(observations, self.crop_size, n_copies)
         if self.augmentation_pad == 0 and n_copies == 1:
             return observations
-        batch = observations.shape[0]
-        source = th.arange(batch, device=observations.device).repeat(n_copies)
+        source = th.arange(observations.shape[0], device=observations.device).repeat(n_copies)
         return shifted_copies(observations, (source,), self.augmentation_pad)
 
     def _current_ent_coef(self) -> th.Tensor:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import copy
 import io
 import pathlib
+from itertools import pairwise
 from typing import Any
 
 import numpy as np
@@ -96,10 +97,8 @@ class PixelEncoder(BaseFeaturesExtractor):
             self.feature_map_shape = tuple(self.convs(th.zeros(1, n_channels, height, width)).shape[1:])
         self.projection = nn.Linear(int(np.prod(self.feature_map_shape)), features_dim)
         self.layer_norm = nn.LayerNorm(features_dim)
-        self.use_tanh = use_tanh
-        self.precision = precision
-        self.channels_last = channels_last
-        self.fused_conv_relu = fused_conv_relu
+        self.use_tanh, self.precision = use_tanh, precision
+        self.channels_last, self.fused_conv_relu = channels_last, fused_conv_relu
         self._autocast_dtypes: dict[str, th.dtype | None] = {}  # resolved once per device type
         self.apply(orthogonal_init)
         if channels_last:
@@ -142,13 +141,9 @@ class PixelEncoder(BaseFeaturesExtractor):
 
 
 def mlp(input_dim: int, output_dim: int, net_arch: list[int], activation_fn: type[nn.Module]) -> nn.Sequential:
-    layers: list[nn.Module] = []
-    last = input_dim
-    for width in net_arch:
-        layers += [nn.Linear(last, width), activation_fn()]
-        last = width
-    layers.append(nn.Linear(last, output_dim))
-    return nn.Sequential(*layers)
+    widths = [input_dim, *net_arch]
+    hidden = [layer for i, o in pairwise(widths) for layer in (nn.Linear(i, o), activation_fn())]
+    return nn.Sequential(*hidden, nn.Linear(widths[-1], output_dim))
 
 
 def save_policy_atomically(policy: BasePolicy, path: str | pathlib.Path | io.BufferedIOBase) -> None:
@@ -183,11 +178,8 @@ class DrQActor(BasePolicy):
             action_space = spaces.Box(-1.0, 1.0, (action_dim,), dtype=np.float32)
         latent_space = spaces.Box(-np.inf, np.inf, (features_dim,), dtype=np.float32)
         super().__init__(latent_space, action_space, squash_output=True)
-        self.features_dim = features_dim
-        self.action_dim = action_dim
-        self.net_arch = list(net_arch)
-        self.activation_fn = activation_fn
-        self.log_std_bounds = tuple(log_std_bounds)
+        self.features_dim, self.action_dim, self.net_arch = features_dim, action_dim, list(net_arch)
+        self.activation_fn, self.log_std_bounds = activation_fn, tuple(log_std_bounds)
         self.trunk = mlp(features_dim, 2 * action_dim, net_arch, activation_fn)
         self.log_std_min, self.log_std_max = log_std_bounds
         self.action_dist = SquashedDiagGaussianDistribution(action_dim)
@@ -364,16 +356,12 @@ class DrQPolicy(BasePolicy):
             squash_output=True,
             normalize_images=True,
         )
-        if net_arch is None:
-            net_arch = [1024, 1024]
+        net_arch = [1024, 1024] if net_arch is None else net_arch
         self.net_arch = dict(net_arch) if isinstance(net_arch, dict) else list(net_arch)
         self.actor_arch, self.critic_arch = get_actor_critic_arch(self.net_arch)
-        self.activation_fn = activation_fn
-        self.encoder_class = encoder_class
-        self.features_dim = features_dim
-        self.encoder_kwargs = dict(encoder_kwargs or {})
-        self.n_critics = n_critics
-        self.log_std_bounds = tuple(log_std_bounds)
+        self.encoder_class, self.encoder_kwargs = encoder_class, dict(encoder_kwargs or {})
+        self.features_dim, self.n_critics = features_dim, n_critics
+        self.activation_fn, self.log_std_bounds = activation_fn, tuple(log_std_bounds)
         self._build(lr_schedule)
 
     def _make_critic(self) -> DrQCritic:

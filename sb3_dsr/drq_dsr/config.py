@@ -313,8 +313,7 @@ class DSRConfig:
             return cls.from_preset(value)
         if isinstance(value, Mapping):
             options = dict(value)
-            preset = options.pop("preset", "paper")
-            return cls.from_preset(preset, **options)
+            return cls.from_preset(options.pop("preset", "paper"), **options)
         raise TypeError(
             f"A DSR configuration must be a DSRConfig, a preset name {sorted(PRESETS)}, a dict of fields "
             f"or None; got {type(value).__name__}"

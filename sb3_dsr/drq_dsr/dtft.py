@@ -33,8 +33,14 @@ def _dtft_basis(seq_len: int, n_freqs: int, device: th.device, dtype: th.dtype) 
     return cos.to(device=device, dtype=dtype), neg_sin.to(device=device, dtype=dtype)
 
 
-def _dtft_last_dim(x: Tensor, n_freqs: int) -> tuple[Tensor, Tensor]:
-    """DTFT over the last dimension: x (..., T) -> amplitude, phase (..., k)."""
+def dtft(x: Tensor, n_freqs: int = 20) -> tuple[Tensor, Tensor]:
+    """Amplitude and phase, each (..., k), of the DTFT of (..., T) real sequences over the last dimension, e.g.
+    (B, T) -> (B, k) (eq. 9-10), k = ``n_freqs`` >= 2.
+
+    Float32 and float64 are kept, other dtypes become float32. The phase is ``atan2(Im F, Re F)`` in
+    ``(-pi, pi]``: a negative real ``F`` has phase ``+pi`` (never ``-pi``), ``F = 0`` has phase 0 (with zero
+    gradient there). The phases are angles: compare them with a wrap-aware distance (``DSRConfig.phase_distance``).
+    """
     if x.dtype not in (th.float32, th.float64):
         x = x.to(th.float32)  # ints, bools, half precision: computed (and returned) in float32
     cos, neg_sin = _dtft_basis(x.shape[-1], n_freqs, x.device, x.dtype)  # (T, k) each
@@ -53,17 +59,7 @@ def _dtft_last_dim(x: Tensor, n_freqs: int) -> tuple[Tensor, Tensor]:
     return amplitude, phase
 
 
-def dtft(x: Tensor, n_freqs: int = 20) -> tuple[Tensor, Tensor]:
-    """Amplitude and phase, each (B, k), of the DTFT of (B, T) real sequences (eq. 9-10), k = ``n_freqs`` >= 2.
-
-    Float32 and float64 are kept, other dtypes become float32. The phase is ``atan2(Im F, Re F)`` in
-    ``(-pi, pi]``: a negative real ``F`` has phase ``+pi`` (never ``-pi``), ``F = 0`` has phase 0 (with zero
-    gradient there). The phases are angles: compare them with a wrap-aware distance (``DSRConfig.phase_distance``).
-    """
-    return _dtft_last_dim(x, n_freqs)
-
-
 def sequence_dtft(seq: Tensor, n_freqs: int = 20) -> tuple[Tensor, Tensor]:
     """One DTFT per feature of (B, T, D) sequences (eq. 9-10): ``(amplitude, phase)``, each (B, D, k), row
     ``[b, d]`` being ``dtft(seq[b, :, d])``."""
-    return _dtft_last_dim(seq.transpose(1, 2), n_freqs)  # (B, D, T) -> (B, D, k)
+    return dtft(seq.transpose(1, 2), n_freqs)  # (B, D, T) -> (B, D, k)
