@@ -21,9 +21,8 @@ def shifted_copies(
 ) -> th.Tensor:
     """Shifted copies of chosen images: replicate-pad by ``pad`` pixels, crop back at a random offset.
 
-    A replicate pad and a crop at offset ``s`` in ``[0, 2 * pad]`` read the source pixel
-    ``clamp(i + s - pad, 0, size - 1)``: the whole batch is one indexing operation, without a padded copy, in
-    any dtype, written in (H, W, C) order, so the result is channels_last (what the encoder's convolutions read).
+    Pad and crop at offset ``s`` in ``[0, 2 * pad]`` read pixel ``clamp(i + s - pad, 0, size - 1)``: one indexing
+    pass, no padded copy, any dtype, written in (H, W, C) order (channels_last, as the encoder reads).
 
     :param images: (*lead, C, H, W) images, any dtype and strides (e.g. an overlapping view of a window).
     :param index: one (n,) index tensor per leading dimension naming the source of each copy (an image may be

@@ -13,14 +13,12 @@ fp32); ``tests/library/test_cpu_fast.py`` runs both side by side, docs/speed.md 
 ``(False)``, turns the first two off (``precision="auto"`` is then fp32 on CPU) for encoders that have not run
 on a device yet (each caches its compute dtype). On CUDA it changes nothing.
 
-**Malloc.** A training step allocates and frees tensors of tens of megabytes; glibc serves those above its mmap
-threshold with fresh ``mmap`` pages and returns them on ``free``, so every step faults in and zeroes the same
-memory again, which on a virtual machine costs more than the elementwise arithmetic. :func:`reuse_freed_memory`
-makes glibc serve large blocks from the heap and keep what is freed (``M_MMAP_MAX = 0``, a 2 GiB trim
-threshold), as CUDA's caching allocator does; resident memory then stays at its peak. Being process-wide, it is
-for your own training script to call; ``python -m sb3_dsr.zoo`` and ``python -m rl_zoo3.train`` runs of the
-sb3-dsr algorithms call it on CPU unless ``SB3_DSR_MALLOC_TUNING=0`` (jemalloc or tcmalloc through
-``LD_PRELOAD`` do the same job).
+**Malloc.** glibc serves a step's tensors of tens of megabytes with fresh ``mmap`` pages and returns them on
+``free``, so every step faults in and zeroes the same memory again (costly on a virtual machine).
+:func:`reuse_freed_memory` keeps freed memory in the heap (``M_MMAP_MAX = 0``, a 2 GiB trim threshold), as
+CUDA's caching allocator does. Being process-wide, it is for your own training script to call; the
+``sb3_dsr.zoo`` and ``rl_zoo3.train`` runs call it on CPU unless ``SB3_DSR_MALLOC_TUNING=0`` (jemalloc or
+tcmalloc through ``LD_PRELOAD`` do the same job).
 """
 
 from __future__ import annotations

@@ -233,10 +233,8 @@ class DrQ(SAC):
             )
 
     # --- the update (DrQ-v2's update_critic / update_actor / update) ---
-    #
     # train() samples a minibatch and calls _update(), one gradient step that reads top to bottom. Each algorithm
-    # writes its own _update (CURL, PAD, SVEA and DrQDSR in their modules) from the pieces below, which every
-    # algorithm shares and none overrides.
+    # writes its own _update (CURL, PAD, SVEA, DrQDSR) from the pieces below, which all share and none overrides.
 
     def augment(self, observations: th.Tensor, n_copies: int) -> th.Tensor:
         """(B, C, H, W) -> (n_copies * B, C, h, w), copy-major, channels_last: ``n_copies`` independent random

@@ -1,13 +1,10 @@
 """Configuration of the DSR auxiliary loss (paper section III, eq. 6-17, Table A1).
 
 Every choice in which the paper's text and the authors' public code (DMU-XMU/DSR, mode ``"ras+fourier"``)
-differ is a named option. ``DSRConfig.from_preset("paper")`` (the default) follows the equations as written,
-and where the text is silent takes the choice that keeps its stated intent and trains (docs/algorithms.md has
-the table and the measurements); ``DSRConfig.from_preset("reference")`` follows the authors' code, minus its
-episode-boundary bug (its windows run across episode ends; ours never do).
-
-The dataclass is frozen: ``DSRConfig.from_preset(name, **overrides)`` or ``dataclasses.replace(config, ...)``
-build a modified copy; both validate it and refuse combinations that cannot be computed, naming the fix.
+differ is a named option (docs/algorithms.md has the table and the measurements). The "paper" preset (the
+default) follows the equations as written and, where the text is silent, the choice that keeps its stated intent
+and trains; the "reference" preset follows the authors' code, minus its windows across episode ends. Modified
+copies (``from_preset(name, **overrides)``, ``dataclasses.replace``) are validated, naming the fix.
 """
 
 from __future__ import annotations

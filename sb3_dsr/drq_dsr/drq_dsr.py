@@ -41,12 +41,11 @@ class DrQDSR(DrQ):
     inverse dynamics, eq. 11-12; the forward model, eq. 14-15, weighted by delta, eq. 16-17). A window never
     crosses an episode end; a transition of an episode shorter than W trains the critic only.
 
-    ``encoder_update="separate"`` (both presets; Algorithm 1 trains the actor-critic, then the auxiliary task):
-    the critic's update (``critic.optimizer``: encoder and Q heads), the actor's, then the DSR loss on freshly
-    shifted window encodings through the updated encoder, stepped by ``dsr_optimizer`` (DSR heads and encoder,
-    with Adam state of its own, as the authors' code keeps two optimizers on the encoder). ``"joint"``: one
-    batched encoder pass with gradient holds every observation of the window plus the critic's extra shifted
-    copies; critic loss and DSR loss go back through it in one backward (``dsr_optimizer``: the heads only).
+    ``encoder_update="separate"`` (both presets; Algorithm 1): the critic's update (``critic.optimizer``:
+    encoder and Q heads), the actor's, then the DSR loss on freshly shifted encodings through the updated
+    encoder, stepped by ``dsr_optimizer`` (heads and encoder, with Adam state of its own, as the authors' two
+    optimizers). ``"joint"``: one batched encoder pass of the window and the critic's extra shifted copies, one
+    backward of critic loss + DSR loss (``dsr_optimizer``: the heads only).
 
     :param policy: "CnnPolicy" (:class:`~sb3_dsr.drq.policies.DrQPolicy`).
     :param env: the environment (stacked uint8 frames, channel-first) or its Gymnasium ID.

@@ -19,10 +19,8 @@ __all__ = ["dtft", "sequence_dtft"]
 def _dtft_basis(seq_len: int, n_freqs: int, device: th.device, dtype: th.dtype) -> tuple[Tensor, Tensor]:
     """The real DTFT tables ``cos(w_j n)`` and ``-sin(w_j n)``, each (T, k), cached per device and dtype.
 
-    ``w_j n = pi * n (2j - (k-1)) / (k-1)``: the integer numerator is reduced modulo 2(k-1) before the
-    float64 cos/sin, and values within 1e-12 of 0 are set to +0.0. At ``w = +-pi`` the sine is then exactly
-    zero, so ``Im F(+-pi)`` is exactly 0, as it is mathematically for a real sequence.
-    """
+    ``w_j n = pi * n (2j - (k-1)) / (k-1)``, its integer numerator reduced modulo 2(k-1) before the float64
+    cos/sin, values within 1e-12 of 0 set to +0.0: ``Im F(+-pi)`` is exactly 0, as for any real sequence."""
     n = th.arange(seq_len, dtype=th.int64)[:, None]  # (T, 1)
     j = th.arange(n_freqs, dtype=th.int64)[None, :]  # (1, k)
     numerator = th.remainder(n * (2 * j - (n_freqs - 1)), 2 * (n_freqs - 1))  # (T, k) integers

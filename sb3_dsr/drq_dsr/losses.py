@@ -1,9 +1,7 @@
 """The DSR auxiliary loss (paper section III, eq. 6-17) as small pure functions.
 
-Notation: one window of one episode holds observations ``o_t .. o_{t+W}``, actions ``a_t .. a_{t+W-1}`` and
-rewards ``r_t .. r_{t+W-1}`` (``r_t`` is the reward received for ``a_t``, the paper's ``r_{t+1}``);
-``z_k = phi(aug(o_k))`` are the online encoder's latents. Shapes: B = batch, T = ``seq_len``, Tr = the
-reward model's sequence length, L = latent dim, A = action dim, k = number of frequencies.
+The window convention is ``DSRConfig``'s. Shapes: B = batch, T = ``seq_len``, Tr = the reward model's sequence
+length, L = latent dim, A = action dim, k = number of frequencies.
 
 Every term is computed per window, shape (B,), so that windows can be weighted (the adaptive factor) or masked
 (a window that does not fit inside its episode) before the batch mean. Per minibatch, ``DrQDSR`` calls
@@ -212,10 +210,8 @@ def compute_loss(
     gamma: float = 0.99,
     detach_terms: bool = True,
 ) -> tuple[Tensor, dict[str, Tensor]]:
-    """The DSR loss of eq. 8 for one minibatch of windows, and every term for logging.
-
-    ``L_b = w_rm d_rm + w_im d_im + w_fm (delta_b * KL_b + w_rec rec_b)`` per window b (delta multiplies the KL
-    part of f_dm, as in the paper's final objective after eq. 15), averaged over the windows in ``mask``.
+    """The DSR loss of eq. 8 for one minibatch of windows, ``L_b = w_rm d_rm + w_im d_im + w_fm (delta_b * KL_b +
+    w_rec rec_b)`` per window b (delta weights the KL part of f_dm, as in the final objective after eq. 15).
 
     :param heads: the models, built from ``config``.
     :param z_window: (B, n >= config.n_latents, L) online latents z_t, z_{t+1}, ... WITH gradient to the encoder.
