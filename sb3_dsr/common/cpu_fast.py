@@ -102,10 +102,9 @@ class ConvReLU(th.autograd.Function):
 
 
 def can_fuse(x: th.Tensor) -> bool:
-    """Whether the convolutions of an encoder whose input is ``x`` (in channels_last layout, the encoder's
-    setting) may run fused: the switch is on, ``x`` is on the CPU, the op exists, and (for bf16) the CPU runs
-    bf16 natively (oneDNN's fused op has no bf16 kernel without AVX-512: it raises; plain convolutions emulate
-    bf16 there). Decided once per forward pass, on its input."""
+    """Whether an encoder's convolutions on (channels_last) input ``x`` may run fused, decided once per forward:
+    the switch is on, ``x`` is on the CPU, the op exists, and for bf16 the CPU runs it natively (without
+    AVX-512 oneDNN's fused op has no bf16 kernel and raises; plain convolutions emulate bf16 there)."""
     return (
         _enabled
         and x.device.type == "cpu"

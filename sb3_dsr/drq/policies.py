@@ -60,10 +60,9 @@ class PixelEncoder(BaseFeaturesExtractor):
     """DrQ's encoder: Conv(C->32, 3x3, stride 2), 3x Conv(32->32, 3x3), ReLU after each, then
     Linear -> ``features_dim``, LayerNorm and (optionally) tanh.
 
-    uint8 inputs are pixel values in [0, 255], scaled to [0, 1] by folding 1/255 into the first convolution's
-    weights (the pixels are cast once, never multiplied); float inputs are taken as already scaled (what SB3's
-    policies pass to a features extractor, so it also plugs into stock SAC). The flattened feature map is read
-    in (H, W, C) order, a view of channels_last activations; the projection's weight columns follow it.
+    uint8 pixels are scaled to [0, 1] by folding 1/255 into the first convolution's weights; float inputs are
+    taken as already scaled (as SB3's policies pass them, so it also plugs into stock SAC). The feature map is
+    flattened in (H, W, C) order, a view of channels_last activations.
 
     :param features_dim: latent size (Table A1: 50).
     :param use_tanh: DrQ squashes the latent with tanh; the authors' DSR code does not.

@@ -96,18 +96,17 @@ class DrQDSR(DrQ):
     def _check_window_fits_episodes(self) -> None:
         """Refuse windows longer than the env's episodes (where their length is known): none would lie inside one
         episode, every DSR term would be 0, and the run would be DrQ at DrQDSR's cost."""
+        cfg = self.dsr_config
         known = episode_step_limit(self.env) if self.env is not None else None
-        window = self.dsr_config.window_length
-        if known is None or window <= known[0]:
+        if known is None or cfg.window_length <= known[0]:
             return
         limit, source = known
-        cfg = self.dsr_config
         raise ValueError(
-            f"DrQDSR: dsr_kwargs asks for windows of {window} consecutive transitions (seq_len={cfg.seq_len}, "
-            f"reward_seq_len={cfg.reward_seq_len}), but an episode of this env lasts at most {limit} agent steps "
-            f"({source}): no window fits in an episode, so every DSR loss term would be 0 and the run would be "
-            f"plain DrQ at DrQDSR's cost. Use seq_len and reward_seq_len <= {limit}, or longer episodes (a smaller "
-            "action_repeat: a DistractingDMC episode is 1000 physics steps / action_repeat agent steps)."
+            f"DrQDSR: dsr_kwargs asks for windows of {cfg.window_length} consecutive transitions "
+            f"(seq_len={cfg.seq_len}, reward_seq_len={cfg.reward_seq_len}), but an episode of this env lasts at most "
+            f"{limit} agent steps ({source}): no window fits in an episode, so every DSR loss term would be 0 and the "
+            f"run would be plain DrQ at DrQDSR's cost. Use seq_len and reward_seq_len <= {limit}, or longer episodes "
+            "(a smaller action_repeat: a DistractingDMC episode is 1000 physics steps / action_repeat agent steps)."
         )
 
     def _note_windows(self, valid: th.Tensor, all_valid: bool) -> None:
@@ -140,9 +139,8 @@ class DrQDSR(DrQ):
                 f"DrQDSR samples windows of consecutive steps, which {type(self.replay_buffer).__name__} cannot do: "
                 "leave replay_buffer_class unset (SequenceReplayBuffer) or pass a subclass of it."
             )
-        latent_dim = self.policy.features_dim
         action_dim = int(self.action_space.shape[0])
-        self.dsr_heads = DSRHeads(self.dsr_config, latent_dim, action_dim).to(self.device)
+        self.dsr_heads = DSRHeads(self.dsr_config, self.policy.features_dim, action_dim).to(self.device)
         parameters = list(self.dsr_heads.parameters())
         if self.dsr_config.encoder_update == "separate":
             # The auxiliary step's own Adam state for the encoder (the critic optimizer keeps its own): one Adam
