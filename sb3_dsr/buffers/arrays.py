@@ -1,9 +1,5 @@
-"""The arrays of :class:`~sb3_dsr.buffers.SequenceReplayBuffer`: what it accepts, their sizes, their allocation
-on the first :meth:`add`, the memory they take (projected and actual) and the pickling of what was written.
-
-The frame ring itself (writing and reading frames) is :class:`~sb3_dsr.buffers.storage.FrameStorage`, one
-level up.
-"""
+"""The arrays of :class:`~sb3_dsr.buffers.SequenceReplayBuffer`: the spaces and sizes it accepts, their
+allocation on the first ``add``, their memory (projected and actual) and the pickling of what was written."""
 
 from __future__ import annotations
 
@@ -26,13 +22,7 @@ __all__ = ["FrameArrays", "validate_observation_space"]
 
 
 def validate_observation_space(observation_space: spaces.Space, frame_stack: int) -> tuple[int, int, int]:
-    """
-    Check that the space holds channel-first uint8 frame stacks and return the shape of one frame.
-
-    :param observation_space: the observation space given to the buffer
-    :param frame_stack: number of frames stacked along the channel axis
-    :return: ``(c, H, W)`` of one frame
-    """
+    """``(c, H, W)`` of one frame of the space's channel-first uint8 frame stacks, or an error naming the fix."""
     if isinstance(observation_space, spaces.Dict):
         raise ValueError(
             f"SequenceReplayBuffer does not support Dict observation spaces (got {observation_space}). "
@@ -69,14 +59,8 @@ def validate_observation_space(observation_space: spaces.Space, frame_stack: int
 
 
 class FrameArrays(ReplayBuffer):
-    """
-    The arrays of a frame-once replay buffer (the constructor and parameters of
-    :class:`~sb3_dsr.buffers.SequenceReplayBuffer`): one ring of single ``c x H x W`` frames and, per
-    transition, the global ids of the frames of ``obs`` and ``next_obs``, the action, reward, done, timeout
-    and episode id. They are allocated on the first :meth:`add`, so a buffer that is never filled
-    (``Model.load`` for inference, unpickling an empty buffer) reserves nothing; a pickle holds only what
-    was written.
-    """
+    """One ring of single ``c x H x W`` frames and, per transition, the global ids of the frames of ``obs`` and
+    ``next_obs``, the action, reward, done, timeout and episode id (the constructor of the buffer)."""
 
     frames: np.ndarray
     obs_frame_ids: np.ndarray
@@ -111,8 +95,7 @@ class FrameArrays(ReplayBuffer):
         self.frame_stack = frame_stack
         self.frame_margin = float(frame_margin)
         self.frame_capacity = self._frame_capacity(self.buffer_size, n_envs, frame_stack, self.frame_margin)
-        self._allocated = False
-        self._empty_arrays()
+        self._allocate(empty=True)
         self._reset_state()
 
         if psutil is not None:
@@ -147,10 +130,7 @@ class FrameArrays(ReplayBuffer):
 
     @staticmethod
     def _frame_capacity(buffer_size_per_env: int, n_envs: int, frame_stack: int, frame_margin: float) -> int:
-        """
-        Frames in the ring: ``ceil((1 + margin) * transitions) + stack * n_envs``, and at least what one
-        :meth:`add` of all envs can write (``2 * stack`` frames per env) plus one.
-        """
+        """``ceil((1 + margin) * transitions) + stack * n_envs``, and at least one ``add``'s frames plus one."""
         capacity = math.ceil((1.0 + frame_margin) * buffer_size_per_env * n_envs) + frame_stack * n_envs
         return max(capacity, 2 * frame_stack * n_envs + 1)
 
@@ -164,11 +144,7 @@ class FrameArrays(ReplayBuffer):
         frame_stack: int,
         frame_margin: float,
     ) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
-        """
-        Shapes and dtypes of every array the buffer allocates (used both to allocate and to project).
-
-        :return: mapping attribute name -> (shape, dtype)
-        """
+        """Attribute name -> (shape, dtype) of every array the buffer allocates (to allocate and to project)."""
         cls._check_sizes(buffer_size, n_envs, frame_stack, frame_margin)
         frame_shape = validate_observation_space(observation_space, frame_stack)
         per_env = max(buffer_size // n_envs, 1)
@@ -196,13 +172,8 @@ class FrameArrays(ReplayBuffer):
         frame_stack: int = 3,
         frame_margin: float = 0.05,
     ) -> int:
-        """
-        Bytes the buffer will allocate on its first :meth:`add`, computed without allocating anything.
-
-        Arguments as for the constructor. Equals :attr:`nbytes` of a filled buffer built with them.
-
-        :return: number of bytes
-        """
+        """Bytes a buffer built with these arguments allocates on its first ``add`` (its :attr:`nbytes` then),
+        computed without allocating anything."""
         specs = cls._array_specs(buffer_size, observation_space, action_space, n_envs, frame_stack, frame_margin)
         total = sum(int(np.prod(shape)) * dtype.itemsize for shape, dtype in specs.values())
         # Per-env bookkeeping (last next_obs frame ids, episode counters, continuity flags).
@@ -213,7 +184,7 @@ class FrameArrays(ReplayBuffer):
         """Bytes of all arrays the buffer has actually allocated (0 before the first :meth:`add`)."""
         if not self._allocated:
             return 0
-        arrays = [getattr(self, name) for name in self._array_names()]
+        arrays = [getattr(self, name) for name in self._specs()]
         arrays += [self._prev_next_ids, self._episode_counter, self._has_prev]
         return int(sum(array.nbytes for array in arrays))
 
@@ -221,28 +192,6 @@ class FrameArrays(ReplayBuffer):
     def frames_stored(self) -> int:
         """Number of frames written to the frame ring since construction or the last :meth:`reset`."""
         return int(self._next_frame_id)
-
-    @staticmethod
-    def _array_names() -> tuple[str, ...]:
-        return (
-            "frames",
-            "obs_frame_ids",
-            "next_obs_frame_ids",
-            "actions",
-            "rewards",
-            "dones",
-            "timeouts",
-            "episode_ids",
-        )
-
-    def _empty_arrays(self) -> None:
-        """Zero-length placeholders with the final dtypes, so that attributes exist before allocation."""
-        specs = self._specs()
-        for name, (shape, dtype) in specs.items():
-            setattr(self, name, np.zeros((0, *shape[1:]), dtype=dtype))
-        self._prev_next_ids = np.zeros((0, self.frame_stack), dtype=np.int64)
-        self._episode_counter = np.zeros(0, dtype=np.int64)
-        self._has_prev = np.zeros(0, dtype=bool)
 
     def _specs(self) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
         specs = self._array_specs(
@@ -257,14 +206,15 @@ class FrameArrays(ReplayBuffer):
             specs["frames"] = ((self.frame_capacity, *self.frame_shape), specs["frames"][1])
         return specs
 
-    def _allocate(self) -> None:
-        """Create the arrays (called by the first :meth:`add`)."""
+    def _allocate(self, empty: bool = False) -> None:
+        """Create the arrays (the first :meth:`add`), or with ``empty`` zero-row placeholders of their dtypes."""
         for name, (shape, dtype) in self._specs().items():
-            setattr(self, name, np.zeros(shape, dtype=dtype))
-        self._prev_next_ids = np.zeros((self.n_envs, self.frame_stack), dtype=np.int64)
-        self._episode_counter = np.zeros(self.n_envs, dtype=np.int64)
-        self._has_prev = np.zeros(self.n_envs, dtype=bool)
-        self._allocated = True
+            setattr(self, name, np.zeros((0, *shape[1:]) if empty else shape, dtype=dtype))
+        rows = 0 if empty else self.n_envs
+        self._prev_next_ids = np.zeros((rows, self.frame_stack), dtype=np.int64)
+        self._episode_counter = np.zeros(rows, dtype=np.int64)
+        self._has_prev = np.zeros(rows, dtype=bool)
+        self._allocated = not empty
 
     def _reset_state(self) -> None:
         """Forget all contents (the allocated arrays are kept)."""
@@ -285,10 +235,10 @@ class FrameArrays(ReplayBuffer):
         if self._allocated:
             n_frames = min(int(self._next_frame_id), self.frame_capacity)
             n_rows = self.buffer_size if self.full else self.pos
-            for name in self._array_names():
-                array = state[name]
-                state[name] = array[:n_frames] if name == "frames" else array[:n_rows]
-            state["_pickled_full_shapes"] = {name: (shape, dtype) for name, (shape, dtype) in self._specs().items()}
+            specs = self._specs()
+            for name in specs:
+                state[name] = state[name][: n_frames if name == "frames" else n_rows]
+            state["_pickled_full_shapes"] = specs
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -304,6 +254,6 @@ class FrameArrays(ReplayBuffer):
             setattr(self, name, array)
 
     def reset(self) -> None:
-        """Empty the buffer. Allocated arrays are kept and reused."""
+        """Empty the buffer (allocated arrays are kept and reused)."""
         super().reset()
         self._reset_state()

@@ -13,14 +13,12 @@ class WindowSamples(NamedTuple):
     """
     A batch of windows of ``length`` consecutive transitions of one environment and one episode.
 
-    :param observations: ``o_t .. o_{t+length}``, uint8, shape ``(B, length + 1, C, H, W)``;
-        the last one may be the terminal observation of the episode
-    :param actions: ``a_t .. a_{t+length-1}``, float32, shape ``(B, length, action_dim)``
-    :param rewards: ``r_t .. r_{t+length-1}`` (``r_k`` is received for ``a_k``), float32, ``(B, length)``
-    :param dones: termination flags, excluding time-limit truncations as SB3 does when
-        ``handle_timeout_termination`` is on, float32, ``(B, length)``; only the last can be 1
-    :param episode_ends: episode ends (termination or truncation), float32, ``(B, length)``;
-        only the last can be 1
+    :param observations: ``o_t .. o_{t+length}``, uint8 ``(B, length + 1, C, H, W)`` (the last may be terminal)
+    :param actions: ``a_t .. a_{t+length-1}``, float32 ``(B, length, action_dim)``
+    :param rewards: ``r_t .. r_{t+length-1}`` (``r_k`` is received for ``a_k``), float32 ``(B, length)``
+    :param dones: terminations (time-limit truncations excluded when ``handle_timeout_termination``), float32
+        ``(B, length)``; only the last can be 1
+    :param episode_ends: episode ends (termination or truncation), float32 ``(B, length)``; only the last can be 1
     """
 
     observations: th.Tensor
@@ -32,14 +30,9 @@ class WindowSamples(NamedTuple):
 
 class TransitionWindows(NamedTuple):
     """
-    A batch of transitions sampled as :meth:`SequenceReplayBuffer.sample` samples them, each inside a window of
-    ``length`` consecutive transitions of its episode (what DSR's losses read around the critic's transition).
+    A batch of transitions drawn as :meth:`SequenceReplayBuffer.sample` draws them, each inside a window
+    ``s .. s+length-1`` of its episode: :class:`WindowSamples`' fields of the windows, and
 
-    :param observations: ``o_s .. o_{s+length}`` of each window, uint8, ``(B, length + 1, C, H, W)``
-    :param actions: ``a_s .. a_{s+length-1}``, float32, ``(B, length, action_dim)``
-    :param rewards: ``r_s .. r_{s+length-1}``, float32, ``(B, length)``
-    :param dones: terminations (time-limit truncations excluded when ``handle_timeout_termination``), ``(B, length)``
-    :param episode_ends: episode ends (termination or truncation), ``(B, length)``
     :param offsets: int64 ``(B,)``, the position ``t - s`` of the sampled transition in its window: its
         observation is ``observations[b, offsets[b]]``, its next observation ``observations[b, offsets[b] + 1]``,
         its action, reward and done at ``offsets[b]``

@@ -1,13 +1,5 @@
-"""The frame ring of :class:`~sb3_dsr.buffers.SequenceReplayBuffer`: adding transitions so that every frame is
-stored once, and reading frames and stacks back.
-
-Consecutive stacks of one episode share all but one frame, so :meth:`FrameStorage.add` writes the new frames
-only and records, per transition, the global ids of the frames that make up ``obs`` and ``next_obs``. Every
-reuse of a stored frame is verified against the pixels given to ``add``, so an observation that is not a frame
-stack is still stored exactly (with all its frames). The same check detects restarts: an ``obs`` that is not
-its env's previous ``next_obs`` without an episode end in between (a new ``learn()`` call reset the env)
-starts a new episode id, so that windows never join the two pieces.
-"""
+"""The frame ring of :class:`~sb3_dsr.buffers.SequenceReplayBuffer`: ``add`` writes only the frames not stored yet
+(each reuse verified against the pixels given to it) and records the ids of each stack's frames; reading them back."""
 
 from __future__ import annotations
 
@@ -46,25 +38,15 @@ class FrameStorage(FrameArrays):
         self.frames, self.frame_capacity = frames, capacity
 
     def _write_frames(self, frames: np.ndarray) -> np.ndarray:
-        """
-        Append frames to the ring.
-
-        :param frames: shape ``(k, c, H, W)``
-        :return: their global ids, shape ``(k,)``
-        """
+        """Append ``(k, c, H, W)`` frames to the ring; returns their ``(k,)`` global ids."""
         ids = np.arange(self._next_frame_id, self._next_frame_id + len(frames), dtype=np.int64)
         self.frames[ids % self.frame_capacity] = frames
         self._next_frame_id += len(frames)
         return ids
 
     def _write_stack(self, stack: np.ndarray) -> np.ndarray:
-        """
-        Store all frames of one observation, sharing one frame between consecutive identical frames
-        (the repeated or zero padding of a stack at an episode start).
-
-        :param stack: shape ``(frame_stack, c, H, W)``
-        :return: frame ids, shape ``(frame_stack,)``, non-decreasing
-        """
+        """Store all frames of one ``(frame_stack, c, H, W)`` observation, consecutive identical frames once (the
+        padding of a stack at an episode start); returns their non-decreasing ``(frame_stack,)`` ids."""
         if self.frame_stack == 1:
             return self._write_frames(stack)
         same_as_previous = np.all(stack[1:] == stack[:-1], axis=(1, 2, 3))
@@ -106,16 +88,8 @@ class FrameStorage(FrameArrays):
         done: np.ndarray,
         infos: list[dict[str, Any]],
     ) -> None:
-        """
-        Add one transition per env, as SB3's ``ReplayBuffer.add``.
-
-        :param obs: observations, shape ``(n_envs, *obs_shape)``
-        :param next_obs: next observations (the terminal observation where the episode ended)
-        :param action: actions, shape ``(n_envs, action_dim)``
-        :param reward: rewards, shape ``(n_envs,)``
-        :param done: episode ends (termination or truncation), shape ``(n_envs,)``
-        :param infos: one dict per env; ``"TimeLimit.truncated"`` marks truncations
-        """
+        """Add one transition per env, as SB3's ``ReplayBuffer.add`` (``done``: termination or truncation; an
+        ``obs`` that is not its env's previous ``next_obs`` after no episode end starts a new episode id)."""
         obs = self._as_uint8(obs, "obs")
         next_obs = self._as_uint8(next_obs, "next_obs")
         action = np.asarray(action).reshape((self.n_envs, self.action_dim))
@@ -202,22 +176,12 @@ class FrameStorage(FrameArrays):
     # ------------------------------------------------------------------ reading
 
     def _gather_frames(self, ids: np.ndarray) -> np.ndarray:
-        """
-        Copy frames out of the ring.
-
-        :param ids: global frame ids, any shape
-        :return: uint8 array ``(*ids.shape, c, H, W)``
-        """
+        """The frames of global ids ``ids`` (any shape), copied out of the ring: ``(*ids.shape, c, H, W)`` uint8."""
         if ids.size and ids.min() < self._oldest_alive_frame_id():
             raise RuntimeError("SequenceReplayBuffer: a sampled frame was overwritten (internal error).")
         frames = np.take(self.frames, (ids % self.frame_capacity).ravel(), axis=0)
         return frames.reshape(*ids.shape, *self.frame_shape)
 
     def _gather_stacks(self, ids: np.ndarray) -> np.ndarray:
-        """
-        Rebuild stacked observations from frame ids.
-
-        :param ids: shape ``(..., frame_stack)``
-        :return: uint8 array ``(..., C, H, W)``
-        """
+        """Stacked observations ``(..., C, H, W)`` uint8 from frame ids ``(..., frame_stack)``."""
         return self._gather_frames(ids).reshape(*ids.shape[:-1], *self.obs_shape)

@@ -13,10 +13,7 @@ __all__ = ["TransitionSampling", "draw_integers"]
 
 
 def draw_integers(high: int, size: int) -> np.ndarray:
-    """
-    Uniform integers in ``[0, high)`` from NumPy's global generator, which SB3's ``set_random_seed``
-    seeds (a private ``np.random.Generator`` would make sampling ignore the algorithm's ``seed``).
-    """
+    """Uniform integers in ``[0, high)`` from NumPy's global generator, which SB3's ``set_random_seed`` seeds."""
     return np.random.randint(0, high, size=size)  # noqa: NPY002
 
 
@@ -29,12 +26,8 @@ class TransitionSampling(FrameStorage):
         return self.pos if self.full else 0
 
     def _first_valid(self) -> np.ndarray:
-        """
-        Per env, the logical index (0 = oldest stored) of the first transition whose frames are all
-        alive. Frame ids of one env never decrease over time, so the valid transitions are a suffix.
-
-        :return: shape ``(n_envs,)``
-        """
+        """Per env ``(n_envs,)``, the logical index (0 = oldest stored) of the first transition whose frames are all
+        alive: frame ids of one env never decrease over time, so the valid transitions are a suffix."""
         size = self.size()
         lo = np.zeros(self.n_envs, dtype=np.int64)
         hi = np.full(self.n_envs, size, dtype=np.int64)
@@ -64,37 +57,27 @@ class TransitionSampling(FrameStorage):
         logical = first[env_indices] + flat - (cumulative[env_indices] - counts[env_indices])
         return logical, env_indices
 
-    def sample(self, batch_size: int, env: VecNormalize | None = None) -> ReplayBufferSamples:
-        """
-        Sample transitions uniformly over the valid transitions of all envs.
-
-        :param batch_size: Number of transitions to sample
-        :param env: associated VecEnv to normalize the observations/rewards when sampling
-        :return: observations and next_observations as uint8 tensors ``(B, C, H, W)``; actions
-            ``(B, action_dim)``; dones (terminations, timeouts excluded) and rewards ``(B, 1)``
-        """
+    def _draw_transitions(self, batch_size: int, method: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``first_valid`` and ``batch_size`` (logical index, env) pairs uniform over the valid transitions."""
         first = self._first_valid()
         counts = self.size() - first
         if int(counts.sum()) == 0:
             raise ValueError(
-                "SequenceReplayBuffer.sample: the buffer holds no transition yet; add transitions "
+                f"SequenceReplayBuffer.{method}: the buffer holds no transition yet; add transitions "
                 "(learning_starts > 0) before sampling."
             )
-        logical, env_indices = self._draw(first, counts, batch_size)
+        return first, *self._draw(first, counts, batch_size)
+
+    def sample(self, batch_size: int, env: VecNormalize | None = None) -> ReplayBufferSamples:
+        """SB3's ``sample``, uniform over the valid transitions of all envs (uint8 observations ``(B, C, H, W)``)."""
+        _, logical, env_indices = self._draw_transitions(batch_size, "sample")
         batch_inds = (self._oldest_position() + logical) % self.buffer_size
         return self._get_samples(batch_inds, env=env, env_indices=env_indices)
 
     def _get_samples(
-        self,
-        batch_inds: np.ndarray,
-        env: VecNormalize | None = None,
-        env_indices: np.ndarray | None = None,
+        self, batch_inds: np.ndarray, env: VecNormalize | None = None, env_indices: np.ndarray | None = None
     ) -> ReplayBufferSamples:
-        """
-        :param batch_inds: physical transition indices
-        :param env: associated VecEnv to normalize the observations/rewards when sampling
-        :param env_indices: env of each index (drawn uniformly as SB3 does when not given)
-        """
+        """The transitions at physical indices ``batch_inds`` of ``env_indices`` (drawn as SB3 does when None)."""
         if env_indices is None:
             env_indices = draw_integers(self.n_envs, len(batch_inds))
         obs = self._gather_stacks(self.obs_frame_ids[batch_inds, env_indices])

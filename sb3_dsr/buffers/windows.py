@@ -1,10 +1,4 @@
-"""Window sampling: consecutive transitions of one env and one episode, which DSR's auxiliary losses read.
-
-* :meth:`WindowSampling.sample_windows`: windows uniformly over all windows of ``length`` transitions inside one
-  episode (rejection sampling of starts, with an exact enumeration when few starts are valid);
-* :meth:`WindowSampling.sample_transition_windows`: transitions drawn exactly as ``sample`` draws them, each
-  returned inside a window of its episode.
-"""
+"""Window sampling: consecutive transitions of one env and one episode, which DSR's auxiliary losses read."""
 
 from __future__ import annotations
 
@@ -25,10 +19,8 @@ class WindowSampling(TransitionSampling):
     """Windows of consecutive transitions of one env and one episode, and the sampler's transitions in windows."""
 
     def _window_candidates(self, length: int) -> tuple[np.ndarray, np.ndarray]:
-        """
-        Per env, the first logical start of a window whose frames are alive and the number of starts
-        that keep the window inside the stored data (episode boundaries not yet checked).
-        """
+        """Per env, the first logical start of a window whose frames are alive and the number of starts that keep
+        the window inside the stored data (episode boundaries not yet checked)."""
         first = self._first_valid()
         counts = np.maximum(self.size() - length + 1 - first, 0)
         return first, counts
@@ -41,11 +33,7 @@ class WindowSampling(TransitionSampling):
         return self.episode_ids[first, env_indices] == self.episode_ids[last, env_indices]
 
     def num_valid_windows(self, length: int) -> int:
-        """
-        Number of distinct windows of ``length`` transitions that :meth:`sample_windows` can return.
-
-        :param length: number of transitions per window
-        """
+        """Number of distinct windows of ``length`` transitions that :meth:`sample_windows` can return."""
         self._check_length(length)
         logical, env_indices = self._all_window_candidates(length)
         return int(np.count_nonzero(self._starts_in_one_episode(logical, env_indices, length)))
@@ -57,9 +45,11 @@ class WindowSampling(TransitionSampling):
         return first[env_indices] + offsets, env_indices
 
     @staticmethod
-    def _check_length(length: int) -> None:
+    def _check_length(length: int, batch_size: int = 1) -> None:
         if int(length) != length or length < 1:
             raise ValueError(f"Window length must be a positive integer (number of transitions), got {length!r}.")
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be a positive integer, got {batch_size!r}.")
 
     def _no_window_error(self, length: int) -> ValueError:
         return ValueError(
@@ -70,29 +60,20 @@ class WindowSampling(TransitionSampling):
         )
 
     def sample_windows(
-        self,
-        batch_size: int,
-        length: int,
-        env: VecNormalize | None = None,
-        contiguous: bool = True,
+        self, batch_size: int, length: int, env: VecNormalize | None = None, contiguous: bool = True
     ) -> WindowSamples:
         """
-        Sample windows of ``length`` consecutive transitions ``t .. t+length-1`` of one env and one
-        episode, uniformly over all such windows. Only the last transition of a window can end its
-        episode; a window never spans the write position, and all its frames are stored.
+        Windows of ``length`` consecutive transitions (``length + 1`` observations) of one env and one episode,
+        uniformly over all such windows (rejection sampling of starts, enumerated exactly when few are valid).
 
         :param batch_size: Number of windows
-        :param length: Number of transitions per window (``length + 1`` observations)
+        :param length: Number of transitions per window
         :param env: associated VecEnv to normalize the observations/rewards when sampling
-        :param contiguous: With False, ``observations`` may be a read-only-by-convention overlapping
-            view on the ``length + frame_stack`` distinct frames of each window (about half the memory
-            traffic for 3 stacked frames); consecutive stacks then share memory, so never modify it in
-            place. ``.reshape`` copies it, ``.float()`` and ``.to(device)`` read it normally.
-        :return: the windows
+        :param contiguous: With False, ``observations`` may be an overlapping view on the ``length + frame_stack``
+            distinct frames of each window (about half the copying): never modify it in place (``.reshape``
+            copies it, ``.float()`` and ``.to(device)`` read it normally).
         """
-        self._check_length(length)
-        if batch_size < 1:
-            raise ValueError(f"batch_size must be a positive integer, got {batch_size!r}.")
+        self._check_length(length, batch_size)
         first, counts = self._window_candidates(length)
         if int(counts.sum()) == 0:
             raise self._no_window_error(length)
@@ -121,43 +102,21 @@ class WindowSampling(TransitionSampling):
                 raise self._no_window_error(length)
             chosen = valid[draw_integers(len(valid), batch_size)]
             logical, env_indices = all_logical[chosen], all_envs[chosen]
-        return self._get_windows(logical, env_indices, length, env, contiguous)
+        steps = (self._oldest_position() + logical[:, None] + np.arange(length)) % self.buffer_size  # (B, L)
+        return WindowSamples(**self._window_fields(steps, env_indices, None, env, contiguous))
 
     def sample_transition_windows(
-        self,
-        batch_size: int,
-        length: int,
-        env: VecNormalize | None = None,
-        contiguous: bool = True,
+        self, batch_size: int, length: int, env: VecNormalize | None = None, contiguous: bool = True
     ) -> TransitionWindows:
         """
-        Sample transitions uniformly over the valid transitions of all envs, exactly as :meth:`sample` does,
-        and return each inside a window of ``length`` consecutive transitions of its episode.
-
-        The window of transition t starts at t when ``t .. t+length-1`` lie in t's episode and in the stored
-        data; otherwise (one of the last ``length - 1`` transitions of an episode, or of the data written so far)
-        it is the last such window that contains t, ending where the episode (or the data) ends. So every stored
-        transition reaches the critic with :meth:`sample`'s probability, terminal ones included, and no window
-        crosses an episode end. Episodes shorter than ``length`` give rows with ``valid=False``.
-
-        :param batch_size: Number of transitions (and windows)
-        :param length: Number of transitions per window (``length + 1`` observations)
-        :param env: associated VecEnv to normalize the observations/rewards when sampling
-        :param contiguous: as for :meth:`sample_windows`
-        :return: the windows, the offset of each sampled transition in its window, and their validity
+        The transitions :meth:`sample` draws (the same random numbers), each inside a window of ``length``
+        consecutive transitions of its episode: the window starting at t, or else the last one of t's episode (or
+        of the stored data) that contains t. No window crosses an episode end; a transition of an episode
+        shorter than ``length`` gets ``valid=False``. Arguments as for :meth:`sample_windows`.
         """
-        self._check_length(length)
-        if batch_size < 1:
-            raise ValueError(f"batch_size must be a positive integer, got {batch_size!r}.")
-        first = self._first_valid()
+        self._check_length(length, batch_size)
+        first, logical, env_indices = self._draw_transitions(batch_size, "sample_transition_windows")  # (B,)
         size = self.size()
-        counts = size - first
-        if int(counts.sum()) == 0:
-            raise ValueError(
-                "SequenceReplayBuffer.sample_transition_windows: the buffer holds no transition yet; add "
-                "transitions (learning_starts > 0) before sampling."
-            )
-        logical, env_indices = self._draw(first, counts, batch_size)  # (B,), as sample() draws
         oldest = self._oldest_position()
         envs = env_indices[:, None]
 
@@ -177,33 +136,45 @@ class WindowSampling(TransitionSampling):
 
         # Window steps; a row without a window repeats its own transition at every position.
         steps = physical(np.where(valid[:, None], start[:, None] + np.arange(length), logical[:, None]))
-        ids = np.concatenate(
-            (self.obs_frame_ids[steps, envs], self.next_obs_frame_ids[steps[:, -1], env_indices][:, None]), axis=1
-        )  # (B, length + 1, stack)
-        ids[~valid, 1:] = self.next_obs_frame_ids[steps[~valid, 0], env_indices[~valid]][:, None]
-        observations = self._window_observations(ids, valid, env, contiguous)
-        dones = self.dones[steps, envs]
-        rewards = self._normalize_reward(self.rewards[steps, envs], env)
         return TransitionWindows(
-            observations=observations,
-            actions=th.as_tensor(self.actions[steps, envs], device=self.device),
-            rewards=th.as_tensor(rewards, device=self.device),
-            dones=th.as_tensor(dones * (1 - self.timeouts[steps, envs]), device=self.device),
-            episode_ends=th.as_tensor(dones, device=self.device),
+            **self._window_fields(steps, env_indices, valid, env, contiguous),
             offsets=th.as_tensor(offsets, dtype=th.int64, device=self.device),
             valid=th.as_tensor(valid, device=self.device),
+        )
+
+    def _window_fields(
+        self,
+        steps: np.ndarray,
+        env_indices: np.ndarray,
+        valid: np.ndarray | None,
+        env: VecNormalize | None,
+        contiguous: bool,
+    ) -> dict[str, th.Tensor]:
+        """:class:`WindowSamples`' fields of the windows at physical steps ``steps`` (B, L) of envs ``env_indices``;
+        a row with ``valid=False`` shows its transition's next observation at every later position."""
+        envs = env_indices[:, None]
+        ids = np.concatenate(
+            (self.obs_frame_ids[steps, envs], self.next_obs_frame_ids[steps[:, -1], env_indices][:, None]), axis=1
+        )  # (B, L + 1, stack)
+        if valid is not None:
+            ids[~valid, 1:] = self.next_obs_frame_ids[steps[~valid, 0], env_indices[~valid]][:, None]
+        dones = self.dones[steps, envs]
+        return dict(
+            observations=self._window_observations(ids, valid, env, contiguous),
+            actions=th.as_tensor(self.actions[steps, envs], device=self.device),
+            rewards=th.as_tensor(self._normalize_reward(self.rewards[steps, envs], env), device=self.device),
+            dones=th.as_tensor(dones * (1 - self.timeouts[steps, envs]), device=self.device),
+            episode_ends=th.as_tensor(dones, device=self.device),
         )
 
     def _window_observations(
         self, ids: np.ndarray, valid: np.ndarray | None, env: VecNormalize | None, contiguous: bool
     ) -> th.Tensor:
         """
-        The observations of windows from their frame ids ``(B, L + 1, stack)``.
-
-        With ``contiguous=False`` (and no observation normalization), when every stack is the previous one
-        shifted by one frame, the result is an overlapping view on the ``L + stack`` distinct frames of each
-        window (about half the copying). Rows with ``valid=False`` only need their first two positions: their
-        later positions may then show other frames of the same episode.
+        The observations of windows from their frame ids ``(B, L + 1, stack)``: with ``contiguous=False`` (and no
+        observation normalization), when every stack is the previous one shifted by one frame, an overlapping
+        view on the ``L + stack`` distinct frames of each window. Rows with ``valid=False`` only need their first
+        two positions: their later positions may then show other frames of the same episode.
         """
         batch, n_obs = ids.shape[:2]
         if not contiguous and env is None:
@@ -225,30 +196,3 @@ class WindowSampling(TransitionSampling):
         if env is not None:
             obs = self._normalize_obs(obs.reshape(-1, *self.obs_shape), env).reshape(obs.shape)
         return th.as_tensor(obs, device=self.device)
-
-    def _get_windows(
-        self,
-        logical: np.ndarray,
-        env_indices: np.ndarray,
-        length: int,
-        env: VecNormalize | None,
-        contiguous: bool,
-    ) -> WindowSamples:
-        """Gather the windows starting at logical indices ``logical`` of envs ``env_indices``."""
-        steps = (self._oldest_position() + logical[:, None] + np.arange(length)) % self.buffer_size  # (B, L)
-        envs = env_indices[:, None]
-        ids = np.concatenate(
-            (self.obs_frame_ids[steps, envs], self.next_obs_frame_ids[steps[:, -1], env_indices][:, None]),
-            axis=1,
-        )  # (B, L + 1, stack)
-
-        observations = self._window_observations(ids, None, env, contiguous)
-        dones = self.dones[steps, envs]
-        rewards = self._normalize_reward(self.rewards[steps, envs], env)
-        return WindowSamples(
-            observations=observations,
-            actions=th.as_tensor(self.actions[steps, envs], device=self.device),
-            rewards=th.as_tensor(rewards, device=self.device),
-            dones=th.as_tensor(dones * (1 - self.timeouts[steps, envs]), device=self.device),
-            episode_ends=th.as_tensor(dones, device=self.device),
-        )
