@@ -1,18 +1,9 @@
 """Policy adaptation during deployment (PAD): the shared layers follow the self-supervised loss at test time.
 
-PAD (Hansen et al., https://arxiv.org/abs/2007.04309) keeps training the layers its policy shares with a
-self-supervised head while it is deployed, from the observations it sees and without rewards. Its evaluation
-(``src/eval.py`` of https://github.com/nicklashansen/policy-adaptation-during-deployment) does, at every step
-of a test episode: act, step the environment, build a batch of 32 augmented copies of the transition
-(o_t, a_t, o_{t+1}) just seen, and take one gradient step of the inverse-dynamics loss; every episode starts
-again from the trained weights (a fresh copy of the agent).
-
-:class:`PolicyAdapter` does that behind SB3's ``predict`` interface, so that any evaluator that passes
-``episode_start`` (SB3's ``evaluate_policy`` and ``EvalCallback``, ``rl_zoo3.enjoy``) adapts: when it sees
-o_{t+1} it first takes the update on (o_t, a_t, o_{t+1}), then acts, which is PAD's order (update after the
-step, act with the updated layers). The updates go to a copy of the policy per environment; the model, its
-saved weights and its replay buffer are never touched. :func:`evaluate_with_adaptation` is ``evaluate_policy``
-with adaptation, and :class:`AdaptingEvalCallback` is ``EvalCallback`` with it.
+As PAD's ``src/eval.py`` (docs/baselines.md), behind SB3's ``predict``: any evaluator that passes ``episode_start``
+(``evaluate_policy``, ``EvalCallback``, ``rl_zoo3.enjoy``) adapts. Seeing o_{t+1}, :class:`PolicyAdapter` first
+takes an inverse-dynamics step on 32 augmented copies of (o_t, a_t, o_{t+1}), then acts (PAD's order), on a copy
+of the policy per environment: the model, its saved weights and its replay buffer are never touched.
 """
 
 from __future__ import annotations
@@ -28,8 +19,6 @@ from stable_baselines3.common.callbacks import EvalCallback
 from stable_baselines3.common.evaluation import evaluate_policy
 
 if TYPE_CHECKING:
-    from contextlib import AbstractContextManager
-
     from torch import nn
 
     from sb3_dsr.drq.policies import DrQPolicy
@@ -47,22 +36,17 @@ __all__ = [
     "require_self_supervised_head",
 ]
 
-#: "episode": every episode starts from the trained weights (PAD's eval.py); "never": the adaptation carries
-#: over from one episode to the next of the same environment (continual adaptation).
+#: The choices of :class:`PolicyAdapter`'s ``reset`` and ``optimizer_state``, and its options' defaults (PAD's).
 RESETS = ("episode", "never")
-#: "training": the adaptation's Adam starts from the self-supervised optimiser's state at the end of training
-#: (PAD's deepcopy of the agent carries it over); "fresh": from a new Adam.
 OPTIMIZER_STATES = ("training", "fresh")
-#: The options of :class:`PolicyAdapter` and their defaults (PAD's evaluation).
 ADAPTATION_DEFAULTS: dict[str, Any] = dict(
     batch_size=32, gradient_steps=1, lr=None, reset="episode", adapt_ss_head=False, optimizer_state="training"
 )
 
 
 class SelfSupervisedModel(Protocol):
-    """What the adaptation needs of a model: a policy whose encoder shares layers with a self-supervised head,
-    that head's loss and optimiser, and the augmentation (:class:`~sb3_dsr.pad.pad.PAD` is one). A protocol,
-    not the PAD class, so that this module stays below ``pad.py``, which builds its adapters from it."""
+    """What the adaptation needs of a model (:class:`~sb3_dsr.pad.pad.PAD` is one); a protocol, not the PAD class,
+    so that this module stays below ``pad.py``, which builds its adapters from it."""
 
     policy: DrQPolicy
     ss_head: InverseDynamicsHead
@@ -84,8 +68,6 @@ class SelfSupervisedModel(Protocol):
     ) -> th.Tensor: ...
 
     def adapter(self, **adaptation_kwargs: Any) -> PolicyAdapter: ...
-
-    def adapting(self, enabled: bool = True, **adaptation_kwargs: Any) -> AbstractContextManager[Any]: ...
 
 
 def require_self_supervised_head(model: Any, what: str = "Policy adaptation during deployment") -> None:
@@ -137,13 +119,12 @@ class PolicyAdapter:
     :param batch_size: augmented copies of the transition per update (PAD: 32).
     :param gradient_steps: updates per transition (PAD: 1).
     :param lr: learning rate of the adaptation; None keeps the self-supervised optimiser's (PAD: 1e-3).
-    :param reset: "episode" (PAD: each episode starts from the trained weights) or "never" (adaptation carries
+    :param reset: "episode" (PAD: each episode starts from the trained weights) or "never" (the adaptation carries
         over between the episodes of an environment).
-    :param adapt_ss_head: False (default): only the shared convolutional layers change, what the policy reads
-        (PAD's paper adapts the shared feature extractor); True: the self-supervised branch and its
-        inverse-dynamics MLP are updated too, as PAD's eval.py does (its update steps both optimisers).
-    :param optimizer_state: "training" (PAD: Adam continues from the trained self-supervised optimiser's state)
-        or "fresh".
+    :param adapt_ss_head: False: only the shared convolutions change (PAD's paper); True: the self-supervised
+        branch and its MLP too (PAD's eval.py steps both optimisers).
+    :param optimizer_state: "training" (PAD's deep copy: Adam continues from the trained SS optimiser's state) or
+        "fresh" (a new Adam).
     """
 
     def __init__(
@@ -157,16 +138,9 @@ class PolicyAdapter:
         optimizer_state: str = "training",
     ) -> None:
         require_self_supervised_head(model)
-        options = check_adaptation_kwargs(
-            dict(
-                batch_size=batch_size,
-                gradient_steps=gradient_steps,
-                lr=lr,
-                reset=reset,
-                adapt_ss_head=adapt_ss_head,
-                optimizer_state=optimizer_state,
-            )
-        )
+        given = dict(batch_size=batch_size, gradient_steps=gradient_steps, lr=lr, reset=reset)
+        given.update(adapt_ss_head=adapt_ss_head, optimizer_state=optimizer_state)
+        options = check_adaptation_kwargs(given)
         self.model = model
         self.batch_size = int(options["batch_size"])
         self.gradient_steps = int(options["gradient_steps"])
@@ -259,12 +233,7 @@ class PolicyAdapter:
         deterministic: bool = False,
     ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
         """Adapt on the transition that ``observation`` completes, then act (SB3's ``predict`` signature).
-
-        :param observation: one observation (C, H, W) or one per environment (n_envs, C, H, W).
-        :param state: unused (no recurrent state), passed back.
-        :param episode_start: (n_envs,) True where ``observation`` starts an episode. Required: it is how the
-            adapter tells a new episode (reset, no transition) from the next step of the current one.
-        :param deterministic: the policy's mean action (PAD evaluates with it) or a sample.
+        ``episode_start`` is required: it tells a new episode (no transition) from the next step of the current one.
         """
         if episode_start is None:
             raise ValueError(
@@ -319,20 +288,9 @@ def evaluate_with_adaptation(
     adapt: bool = True,
     **adaptation_kwargs: Any,
 ) -> tuple[float, float] | tuple[list[float], list[int]]:
-    """SB3's ``evaluate_policy`` (same arguments and return values) with policy adaptation during deployment.
-
-    :param model: a trained PAD model.
-    :param env: the evaluation env (a Gymnasium env or a VecEnv; each of its envs gets its own adapted copy).
-    :param n_eval_episodes: episodes to evaluate.
-    :param deterministic: act with the mean action.
-    :param render: render the env.
-    :param callback: called after each step with ``locals()`` and ``globals()``, as in ``evaluate_policy``.
-    :param reward_threshold: minimum mean reward, asserted.
-    :param return_episode_rewards: return the per-episode rewards and lengths.
-    :param warn: warn when the env is not wrapped in a Monitor.
-    :param adapt: False evaluates without adaptation (exactly ``evaluate_policy``), the switch of the protocol.
-    :param adaptation_kwargs: options of :class:`PolicyAdapter`, over the model's ``adaptation_kwargs``.
-    :return: as ``evaluate_policy``.
+    """SB3's ``evaluate_policy`` (same arguments and return values) with policy adaptation during deployment: each
+    env of ``env`` gets its own adapted copy. ``adapt=False`` is exactly ``evaluate_policy``; ``adaptation_kwargs``
+    are options of :class:`PolicyAdapter`, over the model's ``adaptation_kwargs``.
     """
     predictor: Any = model
     if adapt:
@@ -352,13 +310,10 @@ def evaluate_with_adaptation(
 
 
 class AdaptationEvalMixin:
-    """Makes an ``EvalCallback`` (or a subclass, e.g. this project's ``AtomicEvalCallback``) evaluate a PAD model
-    with policy adaptation during deployment: ``class C(AdaptationEvalMixin, SomeEvalCallback)``.
-
-    During each of the callback's evaluations the model's ``predict`` goes through a fresh
-    :class:`PolicyAdapter` (``model.adapting``); after it, the number of updates and the mean self-supervised
-    loss are recorded as ``eval/adaptation_updates`` and ``eval/adaptation_ss_loss`` and, with ``verbose``,
-    printed. Training, the best-model file and the replay buffer see the unadapted model.
+    """Makes an ``EvalCallback`` (or a subclass) evaluate a PAD model with policy adaptation during deployment:
+    ``class C(AdaptationEvalMixin, SomeEvalCallback)``. Each evaluation goes through a fresh :class:`PolicyAdapter`
+    (``model.adapting``) and records ``eval/adaptation_updates`` and ``eval/adaptation_ss_loss``; training, the
+    best-model file and the replay buffer see the unadapted model.
 
     :param adapt: False turns the adaptation off (the callback evaluates as its base class does).
     :param adaptation_kwargs: options of :class:`PolicyAdapter`, over the model's ``adaptation_kwargs``.
@@ -401,10 +356,4 @@ class AdaptationEvalMixin:
 
 
 class AdaptingEvalCallback(AdaptationEvalMixin, EvalCallback):
-    """SB3's ``EvalCallback`` with policy adaptation during deployment (see :class:`AdaptationEvalMixin`).
-
-    :param args: the arguments of ``EvalCallback``.
-    :param adapt: False evaluates without adaptation.
-    :param adaptation_kwargs: options of :class:`PolicyAdapter`.
-    :param kwargs: the keyword arguments of ``EvalCallback``.
-    """
+    """SB3's ``EvalCallback`` with policy adaptation during deployment (see :class:`AdaptationEvalMixin`)."""

@@ -15,14 +15,11 @@ __all__ = ["InverseDynamicsHead"]
 class InverseDynamicsHead(nn.Module):
     """Predicts the action a_t from the shared features of o_t and o_{t+1} (PAD's inverse dynamics model).
 
-    With a convolutional trunk (``trunk_shape`` = (C', H', W'), the activations of the shared convolutions), the
-    head first finishes its own encoder as PAD's ``ss_encoder`` does: ``n_conv_layers`` more 3x3 convolutions
-    (stride 1, ReLU), a linear projection to ``features_dim``, LayerNorm and tanh. With a latent trunk
-    (``trunk_shape`` = (L,), an encoder shared whole) the features are the latents themselves. Then an MLP on
-    ``[h_t, h_{t+1}]`` outputs the action (PAD's ``InvFunction``, no output squashing).
-
-    The convolutions and the projection run in the dtype of the trunk's activations (the encoder's bf16 autocast
-    where it uses one); LayerNorm and the MLP in fp32.
+    A convolutional trunk (the shared convolutions' activations) first finishes its own encoder as PAD's
+    ``ss_encoder``: ``n_conv_layers`` more 3x3 convolutions (stride 1, ReLU) and a projection to ``features_dim``, in
+    the trunk's dtype (the encoder's bf16 autocast where it uses one), then LayerNorm and tanh in fp32; a latent
+    trunk (an encoder shared whole) is the features itself. An MLP on ``[h_t, h_{t+1}]`` outputs the action (PAD's
+    ``InvFunction``, no output squashing).
 
     :param trunk_shape: shape of one observation's shared features, (C', H', W') or (L,).
     :param action_dim: action dimension.
@@ -83,8 +80,7 @@ class InverseDynamicsHead(nn.Module):
         return self.inverse(th.cat([now, after], dim=1))
 
     def branch_parameters(self) -> list[nn.Parameter]:
-        """The head's own encoder layers (convolutions, projection, LayerNorm): PAD trains them at the encoder's
-        learning rate."""
+        """The head's own encoder layers (convolutions, projection, LayerNorm), trained at the encoder's rate."""
         if not self.convolutional:
             return []
         return [*self.convs.parameters(), *self.projection.parameters(), *self.layer_norm.parameters()]

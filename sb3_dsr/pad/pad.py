@@ -9,7 +9,6 @@ from typing import Any, ClassVar
 
 import numpy as np
 import torch as th
-from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv
 from torch import nn
 from torch.nn import functional as F
@@ -17,7 +16,7 @@ from torch.nn import functional as F
 from sb3_dsr.common.baseline import BaselineDrQ
 from sb3_dsr.common.checks import TrainStats
 from sb3_dsr.drq.drq import step
-from sb3_dsr.drq.policies import CnnPolicy, DrQPolicy, PixelEncoder
+from sb3_dsr.drq.policies import DrQPolicy, PixelEncoder
 from sb3_dsr.pad.adaptation import AdaptationEvalMixin, PolicyAdapter, check_adaptation_kwargs
 from sb3_dsr.pad.heads import InverseDynamicsHead
 
@@ -27,53 +26,30 @@ __all__ = ["PAD"]
 class PAD(BaselineDrQ):
     """
     PAD: Self-Supervised Policy Adaptation during Deployment (Hansen et al., ICLR 2021), its inverse-dynamics
-    variant. Paper: https://arxiv.org/abs/2007.04309 ; code:
-    https://github.com/nicklashansen/policy-adaptation-during-deployment (``src/agent/agent.py``, ``src/eval.py``).
-    It is the "PAD" baseline of DSR's Tables 1 and 2 (https://arxiv.org/abs/2405.19736).
+    variant and the "PAD" baseline of DSR's Tables 1 and 2. Paper: https://arxiv.org/abs/2007.04309 ; code:
+    https://github.com/nicklashansen/policy-adaptation-during-deployment (docs/baselines.md maps it here).
 
-    SAC from pixels on DrQ's backbone (:class:`~sb3_dsr.drq.drq.DrQ`) plus PAD's self-supervised (SS) branch: the
-    first ``ss_shared_layers`` convolutions of the critic's encoder are shared with an inverse-dynamics head that
-    finishes its own encoder (the remaining convolutions, a projection, LayerNorm, tanh) and predicts a_t from
-    the features of o_t and o_{t+1} (MSE to the buffer's action). Every ``ss_update_interval`` gradient steps,
-    after the SAC updates, the SS loss trains the shared convolutions, the branch and the head (PAD's schedule
-    and optimisers: the shared layers and the branch at ``ss_encoder_lr``, the head at ``ss_lr``).
-
-    Policy adaptation during deployment: :meth:`adapter` / :meth:`adapting`,
-    :func:`~sb3_dsr.pad.adaptation.evaluate_with_adaptation` and
-    :class:`~sb3_dsr.pad.adaptation.AdaptingEvalCallback` update the shared convolutions online by the SS loss
-    from the observations of the test episodes (PAD's batch of 32 augmented copies of the current transition,
-    one step per transition, a fresh copy of the trained weights every episode), on copies: the model, its saved
-    weights and its replay buffer stay as trained. A plain ``predict`` / ``evaluate_policy`` does not adapt.
-
-    With an encoder that is not a :class:`~sb3_dsr.drq.policies.PixelEncoder` (no convolutional trunk to share),
-    the whole encoder is shared and the head reads its latents.
+    SAC from pixels on DrQ's backbone plus PAD's self-supervised (SS) branch: an inverse-dynamics head
+    (:class:`~sb3_dsr.pad.heads.InverseDynamicsHead`) on the critic encoder's first ``ss_shared_layers``
+    convolutions (a custom encoder is shared whole) predicts a_t from o_t and o_{t+1}; every ``ss_update_interval``
+    gradient steps, after the SAC updates, its MSE trains them. :meth:`adapting` and :meth:`adapter` adapt copies of
+    the shared layers during deployment (:mod:`sb3_dsr.pad.adaptation`); a plain ``predict`` does not.
 
     :param policy: "CnnPolicy" (:class:`~sb3_dsr.drq.policies.DrQPolicy`).
     :param env: the environment (stacked uint8 frames, channel-first) or its Gymnasium ID.
     :param ss_update_interval: gradient steps between SS updates (PAD's ss_update_freq: 2).
     :param ss_lr: Adam learning rate of the inverse-dynamics MLP (PAD: 1e-3).
-    :param ss_encoder_lr: Adam learning rate of the shared convolutions and the SS branch's own layers in the SS
-        update (PAD's encoder_lr: 1e-3).
+    :param ss_encoder_lr: Adam learning rate of the shared convolutions and the SS branch's own layers (PAD: 1e-3).
     :param ss_shared_layers: how many of the encoder's convolutions the SS branch shares, from the first; the
-        branch has the others as its own copies. None: all of them (PAD's default, num_shared_layers=-1; PAD's
-        scripts share 8 of 11).
-    :param ss_net_arch: hidden layers of the inverse-dynamics MLP (PAD: two of hidden_dim = 1024).
-    :param adaptation_kwargs: the default options of the deployment adaptation
-        (:class:`~sb3_dsr.pad.adaptation.PolicyAdapter`: ``batch_size``, ``gradient_steps``, ``lr``, ``reset``,
-        ``adapt_ss_head``, ``optimizer_state``); None: PAD's evaluation.
+        branch has its own copies of the others. None: all of them (PAD's default; PAD's scripts share 8 of 11).
+    :param ss_net_arch: hidden layers of the inverse-dynamics MLP (PAD: two of 1024).
+    :param adaptation_kwargs: the default options of :class:`~sb3_dsr.pad.adaptation.PolicyAdapter`; None: PAD's.
     :param _init_setup_model: build the networks at construction.
-    :param kwargs: the backbone's arguments (:class:`~sb3_dsr.common.baseline.BaselineDrQ` and
-        :class:`~sb3_dsr.drq.drq.DrQ`), at PAD's values (docs/baselines.md): ``learning_rate`` 1e-3,
-        ``batch_size`` 128, one augmented copy of the observation (it feeds the SS loss) and of the next one,
-        ``encoder_tau`` 0.05, ``ent_coef_lr`` 1e-4, ``buffer_size`` 100,000 (PAD's is its training steps, 500,000;
-        100,000 is what every algorithm of DSR's comparison uses), ``augmentation`` "shift" ("crop" is PAD's
-        random 84x84 window of 100x100 renders, in training and in adaptation alike), ``policy_kwargs``
-        ``log_std_bounds=(-10, 2)``, ``features_dim=100``, ``net_arch=[1024, 1024]``.
+    :param kwargs: the backbone's arguments (:class:`~sb3_dsr.common.baseline.BaselineDrQ`,
+        :class:`~sb3_dsr.drq.drq.DrQ`), at PAD's values (docs/baselines.md), ``features_dim=100``.
     """
 
-    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"CnnPolicy": CnnPolicy, "DrQPolicy": DrQPolicy}
-    #: What an evaluation callback mixes in to evaluate with policy adaptation during deployment (the rl-zoo3
-    #: integration reads it: PAD's evaluations during training adapt, as the paper evaluates its PAD row).
+    #: What an evaluation callback mixes in to adapt during deployment (the rl-zoo3 integration reads it).
     deployment_eval_mixin: ClassVar[type] = AdaptationEvalMixin
     default_policy_kwargs: ClassVar[dict[str, Any]] = {"log_std_bounds": (-10.0, 2.0), "features_dim": 100}
     ss_head: InverseDynamicsHead
@@ -149,16 +125,14 @@ class PAD(BaselineDrQ):
         )
 
     def shared_parameters(self, encoder: nn.Module) -> list[nn.Parameter]:
-        """The parameters of ``encoder`` (the policy's, or an adapted copy's) that the SS branch shares: those
-        of its first ``ss_shared_layers`` convolutions, or all of them for an encoder shared whole."""
+        """The parameters of ``encoder`` (the policy's, or an adapted copy's) that the SS branch shares."""
         if self._n_shared is None:
             return list(encoder.parameters())
         return [p for conv in encoder.conv_layers[: self._n_shared] for p in conv.parameters()]
 
     def ss_param_groups(self, encoder: nn.Module, head: InverseDynamicsHead) -> list[dict[str, Any]]:
         """The SS optimiser's parameter groups, in a fixed order (so an adapted copy's optimiser can load the
-        trained one's state): shared layers and the branch's own layers at ``ss_encoder_lr``, the MLP at
-        ``ss_lr``."""
+        trained one's state)."""
         return [
             {"params": [*self.shared_parameters(encoder), *head.branch_parameters()], "lr": self.ss_encoder_lr},
             {"params": list(head.inverse.parameters()), "lr": self.ss_lr},
@@ -218,14 +192,12 @@ class PAD(BaselineDrQ):
     # --- policy adaptation during deployment ---
 
     def adapter(self, **adaptation_kwargs: Any) -> PolicyAdapter:
-        """A :class:`~sb3_dsr.pad.adaptation.PolicyAdapter` of this model (``adaptation_kwargs`` over the
-        model's): an SB3 predictor that adapts copies of the shared layers while it acts."""
+        """A :class:`~sb3_dsr.pad.adaptation.PolicyAdapter` of this model (``adaptation_kwargs`` over the model's)."""
         return PolicyAdapter(self, **check_adaptation_kwargs({**self.adaptation_kwargs, **adaptation_kwargs}))
 
     def start_adapting(self, **adaptation_kwargs: Any) -> PolicyAdapter:
-        """From now on :meth:`predict` adapts (through a new :meth:`adapter`), until :meth:`stop_adapting`: for
-        evaluators that call ``model.predict`` with ``episode_start`` and cannot be wrapped in a ``with`` block
-        (e.g. a patched ``rl_zoo3.enjoy``). Returns the adapter."""
+        """:meth:`adapting` without a ``with`` block (e.g. for a patched ``rl_zoo3.enjoy``): :meth:`predict` adapts
+        through a new :meth:`adapter` until :meth:`stop_adapting`. Returns the adapter."""
         if self._active_adapter is not None:
             raise RuntimeError("PAD is already adapting: call stop_adapting() first (adaptations cannot be nested)")
         self._active_adapter = self.adapter(**adaptation_kwargs)
@@ -239,8 +211,7 @@ class PAD(BaselineDrQ):
     @contextlib.contextmanager
     def adapting(self, enabled: bool = True, **adaptation_kwargs: Any) -> Iterator[PolicyAdapter | None]:
         """Within the context, :meth:`predict` adapts (an :meth:`adapter`'s ``predict``), so that evaluators that
-        call ``model.predict`` with ``episode_start`` (``EvalCallback``, ``rl_zoo3.enjoy``) run PAD's protocol.
-        ``enabled=False`` leaves ``predict`` as it is (the switch). Yields the adapter (None when disabled)."""
+        call ``model.predict`` with ``episode_start`` run PAD's protocol. Yields the adapter (None if not enabled)."""
         if not enabled:
             yield None
             return
