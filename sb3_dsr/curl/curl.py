@@ -5,57 +5,41 @@ from __future__ import annotations
 from typing import Any, ClassVar
 
 import torch as th
-from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv
 
 from sb3_dsr.common.baseline import BaselineDrQ
 from sb3_dsr.common.checks import TrainStats
 from sb3_dsr.curl.contrastive import BilinearSimilarity, info_nce_loss
 from sb3_dsr.drq.drq import step
-from sb3_dsr.drq.policies import CnnPolicy, DrQPolicy
+from sb3_dsr.drq.policies import DrQPolicy
 
 __all__ = ["CURL"]
 
 
 class CURL(BaselineDrQ):
     """
-    CURL: Contrastive Unsupervised Representations for Reinforcement Learning (Srinivas, Laskin and Abbeel, 2020).
-    Paper: https://arxiv.org/abs/2004.04136 ; code: https://github.com/MishaLaskin/curl (``curl_sac.py``).
-    It is the "CURL" baseline of DSR's Tables 1 and 2 (https://arxiv.org/abs/2405.19736).
+    CURL: Contrastive Unsupervised Representations for Reinforcement Learning (Srinivas, Laskin and Abbeel, 2020),
+    the "CURL" baseline of DSR's Tables 1 and 2. Paper: https://arxiv.org/abs/2004.04136 ; code:
+    https://github.com/MishaLaskin/curl (``curl_sac.py``; docs/baselines.md maps it here).
 
-    SAC from pixels on DrQ's backbone (:class:`~sb3_dsr.drq.drq.DrQ`: the critic owns the encoder, the actor reads
-    its latent with gradients stopped, an EMA target critic) plus CURL's contrastive loss: the critic's encoder is
-    the query encoder, the target critic's encoder (an EMA of it at rate ``encoder_tau``) is the key encoder, a
-    learned bilinear ``W`` scores every query against every key of the minibatch, and InfoNCE pulls together two
-    augmentations of the same observation (the anchor, which is the critic's augmented observation, and a fresh
-    one, the positive) and pushes apart the others. The encoder is trained by the critic loss and the contrastive
-    loss, the actor never trains it.
-
-    Each gradient step runs CURL's schedule: the critic update, the actor and temperature update every
-    ``actor_update_interval`` steps, the target update every ``target_update_interval`` steps (Q heads by
-    ``tau``, encoder by ``encoder_tau``), then the contrastive update every ``contrastive_update_interval`` steps
-    on freshly encoded anchors. The defaults are CURL's DMControl settings (docs/baselines.md lists them with
-    their sources).
+    SAC from pixels on DrQ's backbone plus CURL's InfoNCE loss, every ``contrastive_update_interval`` gradient steps
+    after the SAC updates: a learned bilinear ``W`` scores the critic encoder's queries (of the critic's augmented
+    observations, the anchors) against the keys of the target critic's encoder (of fresh augmentations).
 
     :param policy: "CnnPolicy" (:class:`~sb3_dsr.drq.policies.DrQPolicy`).
     :param env: the environment (stacked uint8 frames, channel-first) or its Gymnasium ID.
     :param contrastive_update_interval: gradient steps between contrastive updates (CURL's cpc_update_freq: 1).
     :param contrastive_lr: Adam learning rate of ``W`` and of the encoder in the contrastive update (CURL's
         encoder_lr: 1e-3); fixed, not scheduled.
-    :param contrastive_encoder_steps: how many Adam optimisers step the encoder on the contrastive gradient:
-        2 as in CURL's code (its ``cpc_optimizer`` holds ``W`` and the encoder, its ``encoder_optimizer`` the
-        encoder again, and both step after one backward), 1 for a single optimiser over ``W`` and the encoder.
+    :param contrastive_encoder_steps: how many Adam optimisers step the encoder on the contrastive gradient: 2 as
+        in CURL's code (its ``cpc_optimizer`` holds ``W`` and the encoder, its ``encoder_optimizer`` the encoder
+        again, both stepped after one backward), 1 for a single optimiser over ``W`` and the encoder.
     :param _init_setup_model: build the networks at construction.
-    :param kwargs: the backbone's arguments (:class:`~sb3_dsr.common.baseline.BaselineDrQ` and
-        :class:`~sb3_dsr.drq.drq.DrQ`), at CURL's values (docs/baselines.md): ``learning_rate`` 1e-3 (CURL: 2e-4
-        on cheetah-run), ``batch_size`` 128 (also the number of keys each query is contrasted with), one augmented
-        copy of the observation (the anchor) and of the next one, ``encoder_tau`` 0.05 (the key encoder's),
-        ``ent_coef_lr`` 1e-4, ``augmentation`` "shift" (the augmentation of every algorithm of this package;
-        "crop" is CURL's random 84x84 window of 100x100 renders), ``policy_kwargs`` ``log_std_bounds=(-10, 2)``,
-        ``features_dim=50``, ``net_arch=[1024, 1024]``.
+    :param kwargs: the backbone's arguments (:class:`~sb3_dsr.common.baseline.BaselineDrQ`,
+        :class:`~sb3_dsr.drq.drq.DrQ`), at CURL's values (docs/baselines.md); ``batch_size`` is also the number of
+        keys each query is contrasted with.
     """
 
-    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"CnnPolicy": CnnPolicy, "DrQPolicy": DrQPolicy}
     default_policy_kwargs: ClassVar[dict[str, Any]] = {"log_std_bounds": (-10.0, 2.0)}
     similarity: BilinearSimilarity
     contrastive_optimizer: th.optim.Optimizer
@@ -94,9 +78,7 @@ class CURL(BaselineDrQ):
         encoder_parameters = list(self.policy.encoder.parameters())
         make_optimizer = self.policy.optimizer_class
         self.contrastive_optimizer = make_optimizer(
-            [*self.similarity.parameters(), *encoder_parameters],
-            lr=self.contrastive_lr,
-            **self.policy.optimizer_kwargs,
+            [*self.similarity.parameters(), *encoder_parameters], lr=self.contrastive_lr, **self.policy.optimizer_kwargs
         )
         self.contrastive_encoder_optimizer = None
         if self.contrastive_encoder_steps == 2:
@@ -154,12 +136,8 @@ class CURL(BaselineDrQ):
     # --- persistence ---
 
     def _excluded_save_params(self) -> list[str]:
-        return [
-            *super()._excluded_save_params(),
-            "similarity",
-            "contrastive_optimizer",
-            "contrastive_encoder_optimizer",
-        ]
+        excluded = ["similarity", "contrastive_optimizer", "contrastive_encoder_optimizer"]
+        return [*super()._excluded_save_params(), *excluded]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()

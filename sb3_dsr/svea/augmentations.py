@@ -1,8 +1,7 @@
 """SVEA's strong augmentations of stacked frames: random convolution, and overlay with frames of natural video.
 
-Both take and return uint8 pixels of shape (B, 3k, H, W) (k stacked RGB frames, frame-major, as every
-environment of this package stacks them), the dtype the encoder reads and scales itself, rounded from the float
-result. They run batch-wide on the training device, without gradient.
+Both map uint8 pixels (B, 3k, H, W) (k stacked RGB frames, frame-major) to uint8 pixels of the same shape, rounded
+from the float result, batch-wide on the training device.
 """
 
 from __future__ import annotations
@@ -74,17 +73,13 @@ def random_conv(
 ) -> th.Tensor:
     """Random convolution (DMC-GB's ``random_conv``, after Lee et al. 2020, https://arxiv.org/abs/1910.05396).
 
-    Each image of the batch draws one 3x3 kernel from RGB to RGB with standard-normal weights and no bias; it
-    is applied to every frame of the image's stack (pixels scaled to [0, 1], replicate-padded by 1), and a
-    sigmoid maps the result back to [0, 1]: ``255 * sigmoid(conv(x / 255, W_b))``. All images in one grouped
-    convolution. Images whose channels are not a multiple of 3 are taken as one frame of all their channels
-    (``frame_channels`` says otherwise).
+    Each image of the batch draws one 3x3 kernel from RGB to RGB (standard-normal, no bias), applied to every frame
+    of its stack: ``255 * sigmoid(conv(x / 255, W_b))``, replicate-padded by 1, all images in one grouped convolution.
 
     :param images: (B, C, H, W) uint8 stacks of frames of ``c`` channels (3: RGB).
     :param weights: optional (B, c, c, 3, 3) kernels (out, in, rows, columns per image); drawn when None.
     :param generator: optional torch generator on the images' device, for reproducible kernels.
-    :param frame_channels: ``c``, the channels of one frame (None: 3 if C is a multiple of 3, else C).
-    :return: (B, C, H, W) uint8 (rounded from the float result).
+    :param frame_channels: ``c``, the channels of one frame (None: :func:`frame_channels_of`).
     """
     if images.dim() != 4:
         raise ValueError(f"random_conv expects a (B, C, H, W) batch, got shape {tuple(images.shape)}")
@@ -104,14 +99,8 @@ def random_conv(
 
 
 def overlay(images: th.Tensor, backgrounds: th.Tensor, alpha: float = OVERLAY_ALPHA) -> th.Tensor:
-    """Overlay (DMC-GB's ``random_overlay``): ``(1 - alpha) * x + alpha * background``, the same background
-    image over every frame of an image's stack.
-
-    :param images: (B, 3k, H, W) uint8 stacked RGB frames.
-    :param backgrounds: (B, 3, H, W) uint8 RGB images, one per image of the batch.
-    :param alpha: weight of the background (DMC-GB: 0.5).
-    :return: (B, 3k, H, W) uint8 (rounded).
-    """
+    """Overlay (DMC-GB's ``random_overlay``): ``(1 - alpha) * x + alpha * background``, one (B, 3, H, W) uint8
+    background per image of the batch, over every frame of its stack."""
     batch, frames, height, width = _check_rgb_frames(images, "overlay")
     if tuple(backgrounds.shape) != (batch, 3, height, width):
         raise ValueError(f"backgrounds must have shape ({batch}, 3, {height}, {width}), got {tuple(backgrounds.shape)}")
@@ -122,11 +111,8 @@ def overlay(images: th.Tensor, backgrounds: th.Tensor, alpha: float = OVERLAY_AL
 
 
 class RandomConvolution:
-    """:func:`random_conv` as a strong augmentation (SVEA's default in DMC-GB's code); draws its kernels from
-    torch's global generator, so a seeded model draws the same ones.
-
-    :param frame_channels: channels of one frame (None: 3 for RGB stacks, else all channels as one frame).
-    """
+    """:func:`random_conv` as a strong augmentation (SVEA's default in DMC-GB's code), its kernels drawn from
+    torch's global generator (so a seeded model draws the same ones)."""
 
     def __init__(self, frame_channels: int | None = None) -> None:
         self.frame_channels = frame_channels
@@ -141,19 +127,16 @@ class RandomConvolution:
 class FootageOverlay:
     """Overlay with frames of natural video (:func:`overlay`), the stand-in for DMC-GB's Places365 images.
 
-    Each image gets a frame drawn uniformly from all frames of the videos of ``split``
-    (:func:`envs.videos.resized_videos`: DAVIS 2017 with ``davis_dir`` or ``$DAVIS_DIR``, else the offline
-    footage), resized to the image's size. The frames are loaded on the first call for each image size and
-    device and kept there (a few MB at 84x84).
+    Each image gets a frame drawn uniformly from all frames of the videos of ``split``, resized to its size; they
+    are loaded on the first call for each image size and device and kept there (a few MB at 84x84).
 
     :param alpha: weight of the overlaid frame (DMC-GB: 0.5).
-    :param split: which videos: ``"train"`` (default, so that the evaluation's test videos stay unseen) or
-        ``"test"``.
+    :param split: ``"train"`` (default: the evaluation's test videos stay unseen) or ``"test"``.
     :param davis_dir: DAVIS 2017 root; None reads ``$DAVIS_DIR``, else the offline footage.
     :param num_videos: the first ``num_videos`` videos of the split (None: all).
     :param video_set: the offline set without DAVIS: ``"footage"`` or ``"photos"``.
     :param source: where the videos come from (:data:`~sb3_dsr.svea.footage.FootageSource`); None: the registered
-        one (``import envs`` registers its footage: :mod:`sb3_dsr.svea.footage`).
+        one (``import envs`` registers its footage).
     """
 
     def __init__(
@@ -205,9 +188,8 @@ class FootageOverlay:
 def make_strong_augmentation(
     augmentation: str | StrongAugmentation, kwargs: dict[str, Any] | None = None
 ) -> StrongAugmentation:
-    """The strong augmentation named ``augmentation`` (one of :data:`STRONG_AUGMENTATIONS`) built with
-    ``kwargs``, or a callable given by the user, returned as it is (it must map a (B, C, H, W) uint8 batch to
-    one of the same shape and dtype)."""
+    """The strong augmentation named ``augmentation`` (:data:`STRONG_AUGMENTATIONS`) built with ``kwargs``, or a
+    user's callable as it is (mapping a (B, C, H, W) uint8 batch to one of the same shape and dtype)."""
     kwargs = dict(kwargs or {})
     if callable(augmentation):
         if kwargs:

@@ -1,9 +1,7 @@
 """Where SVEA's overlay gets natural video from: a source that a package above the library registers.
 
-The library does not know the environments: :class:`~sb3_dsr.svea.augmentations.FootageOverlay` asks this
-registry for frames, and ``import envs`` registers its offline footage and DAVIS 2017 loader
-(:func:`envs.videos.resized_videos`) here. Another source is any callable with that signature, registered with
-:func:`register_footage_source` or given to ``FootageOverlay(source=...)``. Imports nothing (cheap to register).
+``import envs`` registers its offline footage and DAVIS 2017 loader (:func:`envs.videos.resized_videos`); any
+callable with that signature can be registered, or given to ``FootageOverlay(source=...)``. Imports nothing.
 """
 
 from __future__ import annotations

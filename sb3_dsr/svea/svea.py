@@ -6,13 +6,12 @@ from __future__ import annotations
 from typing import Any, ClassVar
 
 import torch as th
-from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv
 
 from sb3_dsr.common.baseline import BaselineDrQ
 from sb3_dsr.common.checks import TrainStats
 from sb3_dsr.drq.drq import step
-from sb3_dsr.drq.policies import CnnPolicy, DrQPolicy
+from sb3_dsr.drq.policies import DrQPolicy
 from sb3_dsr.svea.augmentations import StrongAugmentation, make_strong_augmentation
 from sb3_dsr.svea.losses import svea_critic_loss
 
@@ -22,46 +21,29 @@ __all__ = ["SVEA"]
 class SVEA(BaselineDrQ):
     """
     SVEA: Stabilized Q-Value Estimation under Augmentation (Hansen, Su and Wang, "Stabilizing Deep Q-Learning
-    with ConvNets and Vision Transformers under Data Augmentation", NeurIPS 2021).
-    Paper: https://arxiv.org/abs/2107.00644 ; code: https://github.com/nicklashansen/dmcontrol-generalization-benchmark
-    (``src/algorithms/svea.py``, ``src/augmentations.py``, ``src/arguments.py``). The strong generalisation
-    baseline of the DMControl Generalization Benchmark; not a baseline of the DSR paper.
+    with ConvNets and Vision Transformers under Data Augmentation", NeurIPS 2021), the strong generalisation
+    baseline of the DMControl Generalization Benchmark (not a baseline of the DSR paper). Paper:
+    https://arxiv.org/abs/2107.00644 ; code: https://github.com/nicklashansen/dmcontrol-generalization-benchmark
+    (``src/algorithms/svea.py``; docs/baselines.md maps it here).
 
-    SAC from pixels on DrQ's backbone (:class:`~sb3_dsr.drq.drq.DrQ`: the critic owns the encoder, the actor
-    reads its latent with gradients stopped, an EMA target critic) with two data streams in the critic loss:
-    the randomly shifted observation s (DrQ's augmentation, the "weak" one) and a strongly augmented copy of
-    it, s_aug = tau(s) (a random convolution by default). The critic regresses both onto one target, computed
-    from the shifted next observations only, so the strong augmentation never makes the target noisier:
-    ``alpha * L_Q(s, q_tgt) + beta * L_Q(s_aug, q_tgt)``. The actor and the temperature learn on the shifted
-    observation. Both streams go through the encoder in one pass.
-
-    The schedule is the backbone's: the critic update, the actor and temperature update every
-    ``actor_update_interval`` steps, the target update every ``target_update_interval`` steps (Q heads by
-    ``tau``, encoder by ``encoder_tau``). The defaults are DMC-GB's SVEA settings (docs/baselines.md lists
-    them with their sources).
+    SAC from pixels on DrQ's backbone whose critic regresses the shifted observation s and a strongly augmented
+    copy s_aug = tau(s) onto one target from the shifted next observations only, in one encoder pass
+    (:func:`~sb3_dsr.svea.losses.svea_critic_loss`); the actor and the temperature learn on s.
 
     :param policy: "CnnPolicy" (:class:`~sb3_dsr.drq.policies.DrQPolicy`).
     :param env: the environment (stacked uint8 RGB frames, channel-first) or its Gymnasium ID.
     :param svea_alpha: alpha, the weight of the shifted stream in the critic loss (DMC-GB: 0.5).
     :param svea_beta: beta, the weight of the strongly augmented stream (DMC-GB: 0.5).
-    :param strong_augmentation: "conv" (default: a random 3x3 convolution per image, DMC-GB's SVEA; needs no
-        data), "overlay" (the image blended 50/50 with a frame of natural video, the stand-in for DMC-GB's
-        Places365 overlay: :class:`~sb3_dsr.svea.augmentations.FootageOverlay`), or a callable mapping a
-        (B, C, H, W) uint8 batch to one of the same shape and dtype.
+    :param strong_augmentation: "conv" (default: a random 3x3 convolution per image, DMC-GB's SVEA), "overlay"
+        (a 50/50 blend with a frame of natural video: :class:`~sb3_dsr.svea.augmentations.FootageOverlay`), or a
+        callable mapping a (B, C, H, W) uint8 batch to one of the same shape and dtype.
     :param strong_augmentation_kwargs: options of the named augmentation: for "overlay" ``alpha`` (0.5),
-        ``split`` ("train"), ``davis_dir``, ``num_videos``, ``video_set``; for "conv" ``frame_channels`` (None:
-        RGB frames when the channels are a multiple of 3, else all channels as one frame).
+        ``split`` ("train"), ``davis_dir``, ``num_videos``, ``video_set``, ``source``; for "conv" ``frame_channels``.
     :param _init_setup_model: build the networks at construction.
-    :param kwargs: the backbone's arguments (:class:`~sb3_dsr.common.baseline.BaselineDrQ` and
-        :class:`~sb3_dsr.drq.drq.DrQ`), at DMC-GB's SVEA values (docs/baselines.md): ``learning_rate`` 1e-3,
-        ``batch_size`` 128 (the critic sees twice as many images), one shifted copy of the observation (with its
-        strongly augmented copy; the first feeds the actor) and of the next one, ``encoder_tau`` 0.05,
-        ``ent_coef_lr`` 1e-4, ``buffer_size`` 100,000 (DMC-GB's is its training steps, 500,000), the weak
-        ``augmentation`` "shift" (the strong one is applied to its output), ``policy_kwargs``
-        ``log_std_bounds=(-10, 2)``, ``features_dim=100``, ``net_arch=[1024, 1024]``.
+    :param kwargs: the backbone's arguments (:class:`~sb3_dsr.common.baseline.BaselineDrQ`,
+        :class:`~sb3_dsr.drq.drq.DrQ`), at DMC-GB's SVEA values (docs/baselines.md), ``features_dim=100``.
     """
 
-    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"CnnPolicy": CnnPolicy, "DrQPolicy": DrQPolicy}
     default_policy_kwargs: ClassVar[dict[str, Any]] = {"log_std_bounds": (-10.0, 2.0), "features_dim": 100}
 
     def __init__(
