@@ -1,17 +1,9 @@
 """The optional layers of sb3-dsr and the packages each needs: a clear error where one is used without its extra.
 
-``pip install sb3-dsr`` installs the library (the algorithms, the buffer, the augmentations) on
-stable-baselines3, gymnasium, torch and numpy. The layers above it come with extras (``setup.cfg``):
-
-* ``envs``: the environments of :mod:`envs` (dm-control, MuJoCo, highway-env, OpenCV, PyAV, the footage);
-* ``zoo``: the rl-zoo3 integration :mod:`sb3_dsr.zoo` (rl-zoo3, PyYAML, progress bar, TensorBoard, videos);
-* ``research``: the experiment harness :mod:`sb3_dsr.experiments`, the probes :mod:`sb3_dsr.analysis` and
-  ``benchmarks/`` (SciPy, Matplotlib, scikit-learn, and the two extras above);
-* ``all``: every one of them.
-
-:func:`require_extra` is what a layer's entry module calls first: it looks the packages up without importing
-them (so the check costs a path lookup, not an import) and raises :class:`MissingExtraError`, naming the extra
-to install, when one is missing. This module imports nothing outside the standard library.
+The library needs stable-baselines3, gymnasium, torch and numpy; the layers above it come with extras
+(``setup.cfg``, docs/installing.md): ``envs`` (:mod:`envs`), ``zoo`` (:mod:`sb3_dsr.zoo`), ``research``
+(:mod:`sb3_dsr.experiments`, :mod:`sb3_dsr.analysis`, ``benchmarks/``) and ``all``. A layer's entry module calls
+:func:`require_extra` first: it looks the packages up without importing them. Imports only the standard library.
 """
 
 from __future__ import annotations
@@ -48,11 +40,8 @@ def missing_modules(extra: str) -> list[str]:
 
 
 def require_extra(extra: str, what: str) -> None:
-    """Raise :class:`MissingExtraError` if a package of ``extra`` is missing.
-
-    :param extra: a key of :data:`EXTRAS`.
-    :param what: what needs it, for the message (e.g. ``"the environments of envs"``).
-    """
+    """Raise :class:`MissingExtraError`, naming ``what`` needs it (e.g. ``"the environments of envs"``), if a
+    package of ``extra`` (a key of :data:`EXTRAS`) is missing."""
     missing = missing_modules(extra)
     if missing:
         raise MissingExtraError(

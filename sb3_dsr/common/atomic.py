@@ -1,13 +1,8 @@
 """Atomic file writes: every file sb3-dsr writes is either the old one or the complete new one, never half.
 
-All writers go through :func:`atomic_path`: the payload is written (streamed, never held twice in memory) to a
-temporary file beside the target, flushed to disk, then renamed over the target with ``os.replace``, which is
-atomic on POSIX and Windows when both names are on one file system. A process killed at any moment leaves at
-most a temporary file, whose name :func:`is_temporary` recognises, so that a resumed run can delete it.
-
-The temporary name is ``.<target name>.tmp-<pid><suffix>``: hidden, unique per process, and ending in the
-target's suffix, so that writers that append a suffix themselves (SB3's ``save`` adds ``.zip``, NumPy's
-``savez`` adds ``.npz``) keep the name they are given.
+All writers go through :func:`atomic_path`: the payload is streamed to a temporary file beside the target, flushed
+to disk, then renamed over the target with ``os.replace`` (atomic on POSIX and Windows within one file system). A
+killed process leaves at most a temporary file, which :func:`is_temporary` recognises.
 """
 
 from __future__ import annotations
@@ -28,7 +23,6 @@ __all__ = [
     "link_or_copy",
     "link_or_copy_atomic",
     "temporary_path",
-    "write_bytes_atomic",
     "write_json_atomic",
     "write_text_atomic",
 ]
@@ -43,12 +37,9 @@ def _target(path: str | os.PathLike, suffix: str) -> Path:
 
 
 def temporary_path(path: str | os.PathLike, suffix: str = "") -> Path:
-    """The temporary file that :func:`atomic_path` writes for ``path`` in this process.
-
-    :param path: the target file
-    :param suffix: added to a target without a suffix, and to the temporary name (e.g. ``".zip"``)
-    :return: ``.<name>.tmp-<pid><suffix>`` in the target's folder
-    """
+    """The temporary file that :func:`atomic_path` writes for ``path`` in this process: ``.<name>.tmp-<pid><suffix>``
+    beside it, hidden, unique per process and ending in ``suffix`` (also added to a target without one), so that
+    writers that append a suffix themselves (SB3's ``save`` adds ``.zip``, NumPy's ``savez`` ``.npz``) keep it."""
     target = _target(path, suffix)
     return target.with_name(f".{target.name}{TEMPORARY_MARKER}{os.getpid()}{suffix}")
 
@@ -61,13 +52,9 @@ def is_temporary(path: str | os.PathLike) -> bool:
 
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike, suffix: str = "") -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; when the block ends without an error, flush that file to disk
-    and rename it over the target in one atomic step. On an error the temporary file is deleted and the
-    target is left as it was.
-
-    :param path: the target file (its folder is created if needed)
-    :param suffix: added to a target without a suffix, and to the temporary name (see :func:`temporary_path`)
-    """
+    """Yield a temporary path beside ``path`` (:func:`temporary_path`; the folder is created if needed); when the
+    block ends without an error, flush that file and rename it over the target in one atomic step. On an error
+    the temporary file is deleted and the target is left as it was."""
     target = _target(path, suffix)
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = temporary_path(target, suffix)
@@ -78,12 +65,6 @@ def atomic_path(path: str | os.PathLike, suffix: str = "") -> Iterator[Path]:
         os.replace(tmp, target)
     finally:
         tmp.unlink(missing_ok=True)
-
-
-def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
-    """Replace ``path`` with ``data`` atomically."""
-    with atomic_path(path) as tmp:
-        tmp.write_bytes(data)
 
 
 def write_text_atomic(path: str | os.PathLike, text: str) -> None:
@@ -115,11 +96,8 @@ def link_or_copy(source: str | os.PathLike, destination: str | os.PathLike) -> N
 
 
 def link_or_copy_atomic(source: str | os.PathLike, destination: str | os.PathLike) -> None:
-    """Make ``destination`` a hard link to (or else a copy of) ``source``, replacing it atomically.
-
-    A hard link costs no space and stays valid when ``source`` is later replaced by a rename (writers here
-    never rewrite a file in place). Nothing is done when the two already are the same file.
-    """
+    """Make ``destination`` a hard link to (or else a copy of) ``source``, replacing it atomically; nothing is done
+    when the two already are the same file. (A link stays valid when ``source`` is later replaced by a rename.)"""
     destination = Path(destination)
     if destination.exists() and os.path.samefile(source, destination):
         return

@@ -1,12 +1,6 @@
-"""What the paper's pixel baselines (CURL, PAD) share on top of DrQ's backbone.
-
-Both references are SAC from pixels with the same settings that DrQ does not have: a target encoder with its
-own EMA rate (``encoder_tau``, 0.05, against the Q heads' ``tau``, 0.01), a temperature with its own learning
-rate (1e-4), one augmented copy per observation and next observation, and a random crop from frames rendered
-larger (100x100 to 84x84) where DrQ shifts 84x84 frames. :class:`BaselineDrQ` adds those as named options to
-:class:`~sb3_dsr.drq.drq.DrQ` (whose update pieces read them: ``augment``, ``_update_target_if_due``); everything
-else (encoder, policy layout, precision, frame-once buffer, logging, persistence) is DrQ's.
-"""
+"""What the pixel baselines (CURL, PAD, SVEA) share on top of DrQ's backbone (docs/baselines.md): the settings
+their references have and DrQ does not, as named options of :class:`~sb3_dsr.drq.drq.DrQ` (whose update pieces
+read them: ``augment``, ``_update_target_if_due``); everything else is DrQ's."""
 
 from __future__ import annotations
 
@@ -14,13 +8,12 @@ from typing import Any, ClassVar
 
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv
 from stable_baselines3.common.utils import polyak_update
 
 from sb3_dsr.augmentations import center_crop, crop_shape
 from sb3_dsr.drq.drq import DrQ
-from sb3_dsr.drq.policies import CnnPolicy, DrQPolicy, PixelEncoder
+from sb3_dsr.drq.policies import DrQPolicy, PixelEncoder
 
 __all__ = ["AUGMENTATIONS", "BaselineDrQ", "CenterCropEncoder"]
 
@@ -29,14 +22,10 @@ AUGMENTATIONS = ("shift", "crop")
 
 
 class CenterCropEncoder(PixelEncoder):
-    """:class:`~sb3_dsr.drq.policies.PixelEncoder` on ``crop_size`` windows: larger frames (what the environment
-    renders, and what ``predict`` receives) are centre-cropped first, frames of the crop's size (the random
-    crops of training) pass unchanged. This is how CURL and PAD act on 100x100 renders with an 84x84 encoder.
-
-    :param observation_space: channel-first image space of the rendered frames (C, H, W).
-    :param features_dim: latent size.
-    :param crop_size: the side (or (height, width)) of the window the convolutions see.
-    :param encoder_kwargs: the other :class:`~sb3_dsr.drq.policies.PixelEncoder` arguments.
+    """:class:`~sb3_dsr.drq.policies.PixelEncoder` on ``crop_size`` windows (one side or (height, width)): larger
+    frames (what the environment renders, and what ``predict`` receives) are centre-cropped first, frames of the
+    crop's size (the random crops of training) pass unchanged. This is how CURL and PAD act on 100x100 renders
+    with an 84x84 encoder. ``observation_space`` is the rendered frames'; the rest as for ``PixelEncoder``.
     """
 
     def __init__(
@@ -58,34 +47,24 @@ class CenterCropEncoder(PixelEncoder):
 
 class BaselineDrQ(DrQ):
     """
-    DrQ's backbone with the settings that CURL (https://arxiv.org/abs/2004.04136) and PAD
-    (https://arxiv.org/abs/2007.04309) use and DrQ does not; not an algorithm of its own (see
-    :class:`~sb3_dsr.curl.curl.CURL` and :class:`~sb3_dsr.pad.pad.PAD`).
+    DrQ's backbone with the settings that CURL, PAD and SVEA use and DrQ does not; not an algorithm of its own.
 
     :param policy: "CnnPolicy" (:class:`~sb3_dsr.drq.policies.DrQPolicy`).
     :param env: the environment (stacked uint8 frames, channel-first) or its Gymnasium ID.
-    :param encoder_tau: EMA rate of the target encoder (CURL's key encoder); None uses ``tau`` for the whole
-        target critic, as DrQ does.
-    :param ent_coef_lr: learning rate of the temperature; None follows ``learning_rate`` (and its schedule),
-        as DrQ does.
+    :param encoder_tau: EMA rate of the target encoder (CURL's key encoder); None: ``tau`` for the whole target
+        critic, as DrQ.
+    :param ent_coef_lr: learning rate of the temperature; None follows ``learning_rate`` (and its schedule), as DrQ.
     :param augmentation: "shift" (DrQ's random shift by up to ``augmentation_pad`` pixels of the frames as
         rendered) or "crop" (the references' random ``crop_size`` window of frames rendered larger, e.g.
         DistractingDMC ``size=100``; the policy then acts on the centre window, :class:`CenterCropEncoder`).
     :param crop_size: the window of ``augmentation="crop"``, one side or (height, width).
     :param _init_setup_model: build the networks at construction.
-    :param kwargs: DrQ's arguments (:class:`~sb3_dsr.drq.drq.DrQ`), at the references' values where they
-        differ from DrQ's (:attr:`reference_defaults`).
+    :param kwargs: DrQ's arguments, at the references' values where they differ (:attr:`reference_defaults`).
     """
 
-    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"CnnPolicy": CnnPolicy, "DrQPolicy": DrQPolicy}
     #: DrQ's arguments at the references' values (CURL's, PAD's and DMC-GB's code), where they differ from DrQ's:
     #: learning rate 1e-3, minibatch 128, one augmented copy of the observation and of the next one (K = M = 1).
-    reference_defaults: ClassVar[dict[str, Any]] = {
-        "learning_rate": 1e-3,
-        "batch_size": 128,
-        "n_target_augs": 1,
-        "n_q_augs": 1,
-    }
+    reference_defaults: ClassVar[dict[str, Any]] = dict(learning_rate=1e-3, batch_size=128, n_target_augs=1, n_q_augs=1)
     #: Policy arguments in which the references differ from DrQ's defaults (the user's policy_kwargs win).
     default_policy_kwargs: ClassVar[dict[str, Any]] = {}
 
@@ -154,8 +133,7 @@ class BaselineDrQ(DrQ):
         return optimizers
 
     def _copy_batch_norm_stats_if_due(self) -> None:
-        """On target-update steps, copy the BatchNorm running statistics again after the auxiliary update, whose
-        encoder pass (after the target update, in the references' order) moved the critic's: the target then
-        holds the statistics of the finished step, as SAC's does."""
+        """On target-update steps, copy the BatchNorm running statistics again after the auxiliary update (whose
+        encoder pass, after the target update in the references' order, moved the critic's), as SAC's target."""
         if self._is_due(self.target_update_interval):
             polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)

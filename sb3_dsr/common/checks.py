@@ -1,10 +1,5 @@
-"""Loss bookkeeping that costs one device transfer per ``train()`` call, and the non-finite check.
-
-Every loss term of every gradient step is kept as a 0-d tensor on the training device; :meth:`TrainStats.finalize`
-moves them all to the host in one transfer (one synchronisation on a GPU instead of one ``.item()`` per term and
-step), raises :class:`FloatingPointError` naming the first non-finite term and its gradient step, and returns
-the means that the algorithm records under ``train/<term>``.
-"""
+"""Loss bookkeeping that costs one device transfer per ``train()`` call (one GPU synchronisation instead of one
+``.item()`` per term and step), and the non-finite check."""
 
 from __future__ import annotations
 
@@ -13,22 +8,12 @@ from collections import defaultdict
 
 import torch as th
 
-__all__ = ["TrainStats", "non_finite_error"]
-
-
-def non_finite_error(algorithm: str, term: str, value: float, step: int) -> FloatingPointError:
-    """The error of a diverging run: which term, which gradient step, and what to try."""
-    return FloatingPointError(
-        f"{algorithm}: the loss term {term!r} is {value} at gradient step {step}. Lower the learning rate (or the "
-        "term's weight), check the rewards and actions for NaN/inf, or try precision='fp32'."
-    )
+__all__ = ["TrainStats"]
 
 
 class TrainStats:
-    """Per-step loss terms of one ``train()`` call, on the device until :meth:`finalize`.
-
-    :param algorithm: the algorithm's name, for error messages.
-    """
+    """Per-step loss terms of one ``train()`` call, 0-d tensors on the device until :meth:`finalize`; ``algorithm``
+    names the algorithm in its errors."""
 
     def __init__(self, algorithm: str) -> None:
         self.algorithm = algorithm
@@ -42,11 +27,9 @@ class TrainStats:
                 tensor = tensor.float().mean()
             self._entries.append((step, name, tensor.reshape(())))
 
-    def __len__(self) -> int:
-        return len(self._entries)
-
     def finalize(self) -> dict[str, float]:
-        """The mean of every term over the recorded steps; raises on the first non-finite value."""
+        """The mean of every term over the recorded steps (what ``train/<term>`` records), in one transfer; raises
+        :class:`FloatingPointError` naming the first non-finite term and its gradient step."""
         if not self._entries:
             return {}
         devices = {tensor.device for _, _, tensor in self._entries}
@@ -60,8 +43,12 @@ class TrainStats:
                 first_bad = (step, index)
             sums[name] += value
             counts[name] += 1
-        if first_bad is not None:
+        if first_bad is not None:  # which term, which gradient step, and what to try
             step, index = first_bad
-            raise non_finite_error(self.algorithm, self._entries[index][1], values[index], step)
+            raise FloatingPointError(
+                f"{self.algorithm}: the loss term {self._entries[index][1]!r} is {values[index]} at gradient step "
+                f"{step}. Lower the learning rate (or the term's weight), check the rewards and actions for NaN/inf, "
+                "or try precision='fp32'."
+            )
         self._entries.clear()
         return {name: sums[name] / counts[name] for name in sums}

@@ -1,8 +1,5 @@
-"""Checks of what a model loads: the zip of another algorithm, a replay buffer of another env count, and the
-episode length that a window of consecutive transitions has to fit in.
-
-Each check runs once, where the file is read or the model is built, and its error names the cause and the fix.
-"""
+"""Checks of what a model loads (the zip of another algorithm, a replay buffer of another env count) and the
+episode length that a window of consecutive transitions has to fit in; each error names the cause and the fix."""
 
 from __future__ import annotations
 
@@ -74,9 +71,8 @@ def _zip_contents(path: str | os.PathLike | io.BufferedIOBase) -> tuple[dict[str
 
 
 def saved_algorithm(path: str | os.PathLike | io.BufferedIOBase) -> str | None:
-    """The algorithm that saved a model zip: :data:`SAVED_BY_KEY`, else (a zip saved before sb3-dsr recorded it)
-    the class whose own attributes the zip holds (:data:`MODEL_CLASSES`); ``None`` for
-    another zip (e.g. SB3's SAC)."""
+    """The algorithm that saved a model zip: :data:`SAVED_BY_KEY`, else (an older zip) the class whose own
+    attributes the zip holds (:data:`MODEL_CLASSES`); ``None`` for another zip (e.g. SB3's SAC)."""
     contents = _zip_contents(path)
     if contents is None:
         return None
