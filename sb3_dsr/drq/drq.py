@@ -50,45 +50,32 @@ def q_regression_loss(q_values: Sequence[th.Tensor], target_q: th.Tensor) -> th.
     return loss
 
 
-def refuse_sac_only_arguments(
-    algorithm: str,
-    replay_buffer_class: type[ReplayBuffer] | None,
-    optimize_memory_usage: bool,
-    n_steps: int,
-    use_sde: bool,
-    sde_sample_freq: int,
-    use_sde_at_warmup: bool,
-) -> None:
-    """Refuse the SAC arguments that cannot work here, naming each and what to pass instead; at SAC's defaults
-    they are accepted, so code and rl-zoo3 configurations written for SAC keep working."""
-    refusals = []
-    if optimize_memory_usage and (replay_buffer_class is None or issubclass(replay_buffer_class, SequenceReplayBuffer)):
-        refusals.append(
-            "optimize_memory_usage=True is unnecessary: the default SequenceReplayBuffer already stores each frame "
-            "once (SB3's optimize_memory_usage=True still keeps a full stack). Leave optimize_memory_usage=False."
-        )
-    if n_steps != 1:
-        refusals.append(
-            f"n_steps={n_steps} is not supported: the critic target is DrQ's one-step soft Bellman target (averaged "
-            "over n_target_augs shifts), n-step returns are not implemented. Pass n_steps=1 (the default)."
-        )
-    if use_sde:
-        refusals.append(
-            "use_sde=True is not supported: there is no gSDE here, the network outputs the actor's log-std "
-            "(log_std_bounds). Pass use_sde=False; for more exploration noise pass action_noise (NormalActionNoise)."
-        )
-    if sde_sample_freq != -1:
-        refusals.append(
-            f"sde_sample_freq={sde_sample_freq} is a gSDE option and gSDE is not supported. Remove it "
-            "(leave sde_sample_freq=-1)."
-        )
-    if use_sde_at_warmup:
-        refusals.append(
-            "use_sde_at_warmup=True is a gSDE option and gSDE is not supported (the warm-up steps take uniform "
-            "random actions). Remove it (leave use_sde_at_warmup=False)."
-        )
+#: SAC's arguments that work here at SAC's default only (the value in :data:`SAC_DEFAULTS`), each with why another
+#: value cannot and what to pass; the refusal names the value given.
+SAC_DEFAULTS = dict(optimize_memory_usage=False, n_steps=1, use_sde=False, sde_sample_freq=-1, use_sde_at_warmup=False)
+SAC_ONLY_ARGUMENTS: dict[str, str] = {
+    "optimize_memory_usage": "is unnecessary: the default SequenceReplayBuffer already stores each frame once (SB3's "
+    "optimize_memory_usage=True still keeps a full stack). Leave optimize_memory_usage=False.",
+    "n_steps": "is not supported: the critic target is DrQ's one-step soft Bellman target (averaged over "
+    "n_target_augs shifts), n-step returns are not implemented. Pass n_steps=1 (the default).",
+    "use_sde": "is not supported: there is no gSDE here, the network outputs the actor's log-std (log_std_bounds). "
+    "Pass use_sde=False; for more exploration noise pass action_noise (NormalActionNoise).",
+    "sde_sample_freq": "is a gSDE option and gSDE is not supported. Remove it (leave sde_sample_freq=-1).",
+    "use_sde_at_warmup": "is a gSDE option and gSDE is not supported (the warm-up steps take uniform random "
+    "actions). Remove it (leave use_sde_at_warmup=False).",
+}
+
+
+def refuse_sac_only_arguments(algorithm: type, replay_buffer_class: type[ReplayBuffer] | None, **given: Any) -> None:
+    """Refuse the :data:`SAC_ONLY_ARGUMENTS` ``given`` at another value than SAC's default, naming each and what
+    to pass instead; at the defaults they are accepted, so code and rl-zoo3 configurations for SAC keep working."""
+    if replay_buffer_class is not None and not issubclass(replay_buffer_class, SequenceReplayBuffer):
+        given["optimize_memory_usage"] = False  # SB3's own buffers implement it
+    refusals = [
+        f"{name}={given[name]} {why}" for name, why in SAC_ONLY_ARGUMENTS.items() if given[name] != SAC_DEFAULTS[name]
+    ]
     if refusals:
-        raise ValueError(f"{algorithm}: " + " ".join(refusals))
+        raise ValueError(f"{algorithm.__name__}: " + " ".join(refusals))
 
 
 class DrQ(SAC):
@@ -170,15 +157,9 @@ class DrQ(SAC):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        refuse_sac_only_arguments(
-            type(self).__name__,
-            replay_buffer_class,
-            optimize_memory_usage,
-            n_steps,
-            use_sde,
-            sde_sample_freq,
-            use_sde_at_warmup,
-        )
+        given = dict(optimize_memory_usage=optimize_memory_usage, n_steps=n_steps, use_sde=use_sde)
+        given.update(sde_sample_freq=sde_sample_freq, use_sde_at_warmup=use_sde_at_warmup)
+        refuse_sac_only_arguments(type(self), replay_buffer_class, **given)
         super().__init__(
             policy,
             env,

@@ -36,10 +36,8 @@ def resolve_autocast_dtype(precision: str, device: th.device) -> th.dtype | None
     CPU with AMX/AVX512-BF16 while the fast path (:mod:`sb3_dsr.common.cpu_fast`) is on."""
     if precision not in PRECISIONS:
         raise ValueError(f"Unknown precision {precision!r}: choose one of {PRECISIONS}")
-    if precision == "fp32":
-        return None
-    if precision == "bf16":
-        return th.bfloat16
+    if precision != "auto":
+        return th.bfloat16 if precision == "bf16" else None
     if device.type == "cuda":
         return th.bfloat16 if th.cuda.is_bf16_supported() else None
     if device.type == "cpu":
@@ -363,27 +361,21 @@ class DrQPolicy(BasePolicy):
         self.activation_fn, self.log_std_bounds = activation_fn, tuple(log_std_bounds)
         self._build(lr_schedule)
 
-    def _make_critic(self) -> DrQCritic:
+    def _build(self, lr_schedule: Schedule) -> None:
+        action_dim = int(np.prod(self.action_space.shape))
+        self.actor = DrQActor(
+            self.features_dim, action_dim, self.actor_arch, self.activation_fn, self.log_std_bounds, self.action_space
+        )
         encoder = self.encoder_class(self.observation_space, self.features_dim, **self.encoder_kwargs)
         if encoder.features_dim != self.features_dim:
             raise ValueError(
                 f"{self.encoder_class.__name__} has features_dim={encoder.features_dim}, but the policy was given "
                 f"features_dim={self.features_dim}: build the encoder with the features_dim it is passed."
             )
-        action_dim = int(np.prod(self.action_space.shape))
-        return DrQCritic(encoder, action_dim, self.critic_arch, self.activation_fn, self.n_critics)
-
-    def _build(self, lr_schedule: Schedule) -> None:
-        action_dim = int(np.prod(self.action_space.shape))
-        self.actor = DrQActor(
-            self.features_dim, action_dim, self.actor_arch, self.activation_fn, self.log_std_bounds, self.action_space
-        )
-        self.critic = self._make_critic()
+        self.critic = DrQCritic(encoder, action_dim, self.critic_arch, self.activation_fn, self.n_critics)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False).train(False)
-        self.actor.optimizer = self.optimizer_class(self.actor.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
-        self.critic.optimizer = self.optimizer_class(
-            self.critic.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
-        )
+        for module in (self.actor, self.critic):
+            module.optimizer = self.optimizer_class(module.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
 
     @property
     def encoder(self) -> PixelEncoder:
@@ -399,22 +391,19 @@ class DrQPolicy(BasePolicy):
         return latent if vectorized else latent[0]
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
-        data = super()._get_constructor_parameters()
-        data.update(
-            dict(
-                net_arch=self.net_arch,
-                activation_fn=self.activation_fn,
-                features_dim=self.features_dim,
-                encoder_kwargs=self.encoder_kwargs,
-                encoder_class=self.encoder_class,
-                n_critics=self.n_critics,
-                log_std_bounds=self.log_std_bounds,
-                lr_schedule=self._dummy_schedule,
-                optimizer_class=self.optimizer_class,
-                optimizer_kwargs=self.optimizer_kwargs,
-            )
+        return dict(
+            super()._get_constructor_parameters(),
+            net_arch=self.net_arch,
+            activation_fn=self.activation_fn,
+            features_dim=self.features_dim,
+            encoder_kwargs=self.encoder_kwargs,
+            encoder_class=self.encoder_class,
+            n_critics=self.n_critics,
+            log_std_bounds=self.log_std_bounds,
+            lr_schedule=self._dummy_schedule,
+            optimizer_class=self.optimizer_class,
+            optimizer_kwargs=self.optimizer_kwargs,
         )
-        return data
 
     def forward(self, obs: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         return self._predict(obs, deterministic=deterministic)
