@@ -88,10 +88,8 @@ class BaselineDrQ(DrQ):
             raise ValueError(f"{name}: encoder_tau must be in [0, 1] (or None to use tau), got {encoder_tau}")
         if ent_coef_lr is not None and ent_coef_lr <= 0:
             raise ValueError(f"{name}: ent_coef_lr must be > 0 (or None to follow learning_rate), got {ent_coef_lr}")
-        self.encoder_tau = encoder_tau
-        self.ent_coef_lr = ent_coef_lr
-        self.augmentation = augmentation
-        self.crop_size = crop_shape(crop_size)
+        self.encoder_tau, self.ent_coef_lr = encoder_tau, ent_coef_lr
+        self.augmentation, self.crop_size = augmentation, crop_shape(crop_size)
         self.policy_kwargs = {**self.default_policy_kwargs, **self.policy_kwargs}
         if augmentation == "crop":
             self._use_center_crop_encoder()

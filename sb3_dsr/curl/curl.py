@@ -67,8 +67,7 @@ class CURL(BaselineDrQ):
         if contrastive_lr <= 0:
             raise ValueError(f"CURL: contrastive_lr must be > 0, got {contrastive_lr}")
         self.contrastive_update_interval = contrastive_update_interval
-        self.contrastive_lr = contrastive_lr
-        self.contrastive_encoder_steps = contrastive_encoder_steps
+        self.contrastive_lr, self.contrastive_encoder_steps = contrastive_lr, contrastive_encoder_steps
         if _init_setup_model:
             self._setup_model()
 

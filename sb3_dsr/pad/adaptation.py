@@ -18,6 +18,8 @@ import torch as th
 from stable_baselines3.common.callbacks import EvalCallback
 from stable_baselines3.common.evaluation import evaluate_policy
 
+from sb3_dsr.drq.drq import step
+
 if TYPE_CHECKING:
     from torch import nn
 
@@ -141,13 +143,9 @@ class PolicyAdapter:
         given = dict(batch_size=batch_size, gradient_steps=gradient_steps, lr=lr, reset=reset)
         given.update(adapt_ss_head=adapt_ss_head, optimizer_state=optimizer_state)
         options = check_adaptation_kwargs(given)
-        self.model = model
-        self.batch_size = int(options["batch_size"])
-        self.gradient_steps = int(options["gradient_steps"])
-        self.lr = options["lr"]
-        self.reset_mode = options["reset"]
-        self.adapt_ss_head = bool(options["adapt_ss_head"])
-        self.optimizer_state = options["optimizer_state"]
+        self.model, self.lr, self.reset_mode = model, options["lr"], options["reset"]
+        self.batch_size, self.gradient_steps = int(options["batch_size"]), int(options["gradient_steps"])
+        self.adapt_ss_head, self.optimizer_state = bool(options["adapt_ss_head"]), options["optimizer_state"]
         self.n_envs: int | None = None
         self._copies: list[_AdaptedCopy | None] = []
         self._pending: list[tuple[th.Tensor, th.Tensor] | None] = []  # (o_t (1, C, H, W), scaled a_t (1, A))
@@ -209,9 +207,7 @@ class PolicyAdapter:
                     encoder=adapted.policy.encoder,
                     head=adapted.head,
                 )
-                adapted.optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                adapted.optimizer.step()
+                step(loss, adapted.optimizer)
                 self._losses.append(loss.detach())
                 self.n_updates += 1
         adapted.policy.set_training_mode(False)
@@ -297,15 +293,7 @@ def evaluate_with_adaptation(
         require_self_supervised_head(model)
         predictor = model.adapter(**adaptation_kwargs)
     return evaluate_policy(
-        predictor,
-        env,
-        n_eval_episodes=n_eval_episodes,
-        deterministic=deterministic,
-        render=render,
-        callback=callback,
-        reward_threshold=reward_threshold,
-        return_episode_rewards=return_episode_rewards,
-        warn=warn,
+        predictor, env, n_eval_episodes, deterministic, render, callback, reward_threshold, return_episode_rewards, warn
     )
 
 

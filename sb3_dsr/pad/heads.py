@@ -22,12 +22,10 @@ class InverseDynamicsHead(nn.Module):
     ``InvFunction``, no output squashing).
 
     :param trunk_shape: shape of one observation's shared features, (C', H', W') or (L,).
-    :param action_dim: action dimension.
     :param features_dim: size of the head's own features (PAD: its encoder_feature_dim); ignored for a latent trunk.
     :param net_arch: hidden layers of the inverse-dynamics MLP (PAD: two of 1024).
     :param n_conv_layers: the head's own convolutions after the shared ones (PAD's scripts: 11 - 8 = 3).
     :param n_filters: channels of those convolutions.
-    :param activation_fn: activation of the MLP.
     """
 
     def __init__(

@@ -76,10 +76,8 @@ class PAD(BaselineDrQ):
             raise ValueError(f"PAD: ss_lr and ss_encoder_lr must be > 0, got {ss_lr} and {ss_encoder_lr}")
         if ss_shared_layers is not None and ss_shared_layers < 1:
             raise ValueError(f"PAD: ss_shared_layers must be >= 1 (or None for all), got {ss_shared_layers}")
-        self.ss_update_interval = ss_update_interval
-        self.ss_lr = ss_lr
-        self.ss_encoder_lr = ss_encoder_lr
-        self.ss_shared_layers = ss_shared_layers
+        self.ss_update_interval, self.ss_shared_layers = ss_update_interval, ss_shared_layers
+        self.ss_lr, self.ss_encoder_lr = ss_lr, ss_encoder_lr
         self.ss_net_arch = [1024, 1024] if ss_net_arch is None else list(ss_net_arch)
         check_adaptation_kwargs(dict(adaptation_kwargs or {}))
         self.adaptation_kwargs = dict(adaptation_kwargs or {})

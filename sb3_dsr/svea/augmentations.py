@@ -152,11 +152,8 @@ class FootageOverlay:
             raise ValueError(f"overlay alpha must be in [0, 1], got {alpha}")
         if split not in ("train", "test"):
             raise ValueError(f"overlay split={split!r} is not a video split: use 'train' or 'test'")
-        self.alpha = alpha
-        self.split = split
-        self.davis_dir = davis_dir
-        self.num_videos = num_videos
-        self.video_set = video_set
+        self.alpha, self.split, self.davis_dir = alpha, split, davis_dir
+        self.num_videos, self.video_set = num_videos, video_set
         if source is None:
             footage_source()  # refused now, not at the first overlay, when no source is registered
         self.source = source

@@ -64,8 +64,7 @@ class SVEA(BaselineDrQ):
                 f"SVEA: svea_alpha and svea_beta must be >= 0 and not both 0, got {svea_alpha} and {svea_beta} "
                 "(DMC-GB: 0.5 and 0.5)"
             )
-        self.svea_alpha = float(svea_alpha)
-        self.svea_beta = float(svea_beta)
+        self.svea_alpha, self.svea_beta = float(svea_alpha), float(svea_beta)
         self.strong_augmentation = strong_augmentation
         self.strong_augmentation_kwargs = dict(strong_augmentation_kwargs or {})
         self._strong_augment = make_strong_augmentation(strong_augmentation, self.strong_augmentation_kwargs)
