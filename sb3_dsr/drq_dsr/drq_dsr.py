@@ -142,17 +142,14 @@ class DrQDSR(DrQ):
         action_dim = int(self.action_space.shape[0])
         self.dsr_heads = DSRHeads(self.dsr_config, self.policy.features_dim, action_dim).to(self.device)
         parameters = list(self.dsr_heads.parameters())
+        lr = self.lr_schedule(self._current_progress_remaining) if self.dsr_config.lr is None else self.dsr_config.lr
         if self.dsr_config.encoder_update == "separate":
             # The auxiliary step's own Adam state for the encoder (the critic optimizer keeps its own): one Adam
             # over heads and encoder is two Adams of the same lr and betas, Adam being per parameter.
             parameters += list(self.policy.encoder.parameters())
-        self.dsr_optimizer = self.policy.optimizer_class(parameters, lr=self._dsr_lr(), **self.policy.optimizer_kwargs)
+        self.dsr_optimizer = self.policy.optimizer_class(parameters, lr=lr, **self.policy.optimizer_kwargs)
         # pi_old of eq. 17: an EMA of the actor, or the actor before its latest update (adaptive_pi_old).
         self.old_actor = copy.deepcopy(self.actor).requires_grad_(False)
-
-    def _dsr_lr(self) -> float:
-        lr = self.dsr_config.lr
-        return self.lr_schedule(self._current_progress_remaining) if lr is None else lr
 
     def _optimizers(self) -> list[th.optim.Optimizer]:
         optimizers = super()._optimizers()
@@ -353,12 +350,8 @@ class DrQDSR(DrQ):
             mask,
             self.gamma,
         )
-        stats.add(
-            self._n_updates,
-            **{f"dsr_{key}": value for key, value in terms.items()},
-            dsr_rho_median=rho.float().median(),
-            dsr_valid_windows=windows.valid.float().mean(),
-        )
+        terms.update(rho_median=rho.float().median(), valid_windows=windows.valid.float().mean())
+        stats.add(self._n_updates, **{f"dsr_{key}": value for key, value in terms.items()})
         return loss
 
     # --- persistence ---
