@@ -67,77 +67,58 @@ class DSRConfig:
     # --- sequence and spectrum -------------------------------------------------------------------
     seq_len: int = 3
     """T (Table A1; eq. 7-13): DTFT targets of T actions / T rewards, an overshooting rollout T steps ahead."""
-
     n_freqs: int = 20
     """k, the number of frequencies ``w = linspace(-pi, pi, k)`` (both ends) of the DTFT targets (eq. 9)."""
 
     # --- which terms and how much (the weights of eq. 8; the paper uses 1 for each) -----------------
     use_reward: bool = True
     """Ablation switch of the reward term d_rm (eq. 13); off: no head is built and no loss computed."""
-
     use_inverse: bool = True
     """Ablation switch of the inverse-dynamics term d_im (eq. 11-12)."""
-
     use_forward: bool = True
     """Ablation switch of the forward-dynamics term f_dm (eq. 14-16): the KL and reconstruction terms."""
-
     reward_weight: float = 1.0
     """Weight of d_rm in eq. 8."""
-
     inverse_weight: float = 1.0
     """Weight of d_im in eq. 8."""
-
     forward_weight: float = 1.0
     """Weight of f_dm in eq. 8: multiplies ``delta * KL + reconstruction_weight * rec``."""
-
     reconstruction_weight: float = 1.0
     """Weight of the reconstruction term of eq. 15 inside f_dm (0 switches it off)."""
 
     # --- distances ---------------------------------------------------------------------------------
     distance: str = "mse"
     """``d`` of eq. 8, 12, 13, averaged over a sample's predicted values: ``"mse"`` or ``"smooth_l1"``."""
-
     phase_distance: str = "wrapped"
     """``d`` of the phase difference ``"wrapped"`` into [-pi, pi), as angles (eq. 12-13 are silent), or ``"raw"``."""
 
     # --- forward model (eq. 6-8, 14-15) --------------------------------------------------------------
     forward_objective: str = "seq"
     """The KL terms of f_dm: J^seq of eq. 7-8 (the KL at t+T), or J^one of eq. 6 (the KL at t+1) + J^seq."""
-
     forward_target: str = "target_encoder"
     """``z_bar``, q's input in the KL terms (eq. 6-7): the EMA target encoder's latent, or the ``"online"`` one."""
-
     overshooting: str = "open_loop"
     """p(z_{t+T} | z_t, a_{t:t+T-1}) of eq. 8: T sampled steps from z_t, or T-1 from the encoded z_{t+1}."""
-
     kl_reduction: str = "sum"
     """The KL and the NLL over the latent dimensions: summed (the multivariate KL of eq. 8) or averaged."""
-
     std_parameterization: str = "softplus"
     """Std of p and q: ``min_std + softplus(x)`` (PlaNet's), or ``min_std + (10 - min_std) * sigmoid(x)``."""
-
     min_std: float = 0.1
     """Smallest std of p and q (PlaNet: 0.1; the authors' code: 1e-4); it bounds the KL and the NLL."""
-
     reconstruction: str = "nll"
     """The reconstruction term of eq. 15 written out: the Gaussian -log q(z | z), or ``d(sample of q(z), z)``."""
-
     reconstruction_gradient: str = "state_model"
     """What it trains: q alone ("related to theta", eq. 15; else a constant latent minimises it), or q and phi."""
-
     reconstruction_latents: str = "window"
     """The latents it reconstructs: z_t .. z_{t+T-1} (the o_{t:t+T-1} of eq. 15), or z_t only."""
 
     # --- inverse and reward models (eq. 11-13) ---------------------------------------------------
     inverse_input: str = "pairs"
     """Input of F_im (eq. 11): agg(z_{t:t+T-1}, z_{t+1:t+T}) as 2T concatenated latents, or z_t .. z_{t+T}."""
-
     reward_seq_len: int | None = None
     """Tr, the latents and actions F_rm sees (eq. 13): ``None`` = T, or 4 = T+1; its target is the T rewards'."""
-
     reward_discount: float = 1.0
     """Rewards times ``reward_discount ** n`` (n = 0 .. T-1) before the DTFT (eq. 13): 1.0, or 0.8."""
-
     reward_discount_gamma: bool = False
     """Also multiply them by ``gamma ** n`` (the authors' replay buffer does); the paper does not."""
 
@@ -145,43 +126,33 @@ class DSRConfig:
     adaptive_pi_old: str = "previous_actor"
     """pi_old of eq. 17 at z_t: the actor before its latest update, an EMA of it (``adaptive_ema_tau``), or the
     buffer's a_t. With c = 0.6 all but the last keep delta at 1 + eps (docs/algorithms.md)."""
-
     adaptive_ema_tau: float = 0.01
     """EMA rate of the ``"ema_actor"`` old policy per actor update (the target critic's rate, DrQ: 0.01)."""
-
     adaptive_c: float = 0.6
     """c of eq. 17, the "scaling hyperparameter" (Table A1: 0.6; the authors' code: 0.06)."""
-
     adaptive_eps: float = 0.2
     """epsilon of eq. 16 (the paper gives none; PPO's customary clip range). Note min(rho, clip(rho, 1-eps,
     1+eps)) = min(rho, 1+eps)."""
-
     adaptive_clip: str = "paper"
     """delta = min(rho, clip(rho, 1-eps, 1+eps)) (eq. 16), or each ratio clamped to [0, 1.5] before the mean."""
-
     adaptive_timing: str = "before_actor_update"
     """delta before the actor's update, on the DSR loss's latents, or after it (needs ``"separate"`` updates)."""
 
     # --- how the encoder is updated ---------------------------------------------------------------
     encoder_update: str = "separate"
     """The DSR step after the actor-critic's (Algorithm 1), or one backward of both losses (``DrQDSR``)."""
-
     critic_target_encoder: str = "target"
     """Encoder of the critic's Bellman target: the EMA target critic's (DrQ), or the online one, without gradient."""
-
     encoder_tanh: bool | None = None
     """Squash the latent with tanh: ``None`` keeps the policy's setting (DrQ's: True); False, the authors' code."""
 
     # --- update schedule and sizes ---------------------------------------------------------------
     minibatches_per_step: int = 1
     """Critic + actor + DSR updates per gradient step (Algorithm 1: 1; the authors' code: 2; ``DrQDSR.train``)."""
-
     hidden_dim: int = 512
     """Hidden width of the Fourier heads F_im and F_rm (Linear -> LayerNorm -> ReLU -> Linear)."""
-
     dynamics_hidden_dim: int = 1024
     """Hidden width of the Gaussian transition p(z'|z,a) and state model q(z) (eq. 14-15)."""
-
     lr: float | None = None
     """Learning rate of ``DrQDSR.dsr_optimizer``; ``None`` = the algorithm's rate and schedule (Table A1: 5e-4)."""
 
