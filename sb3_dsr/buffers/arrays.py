@@ -111,7 +111,6 @@ class FrameArrays(ReplayBuffer):
                 )
 
     # ------------------------------------------------------------------ sizes and memory
-
     @staticmethod
     def _check_sizes(buffer_size: int, n_envs: int, frame_stack: int, frame_margin: float) -> None:
         """Raise a clear error for sizes that cannot work."""

@@ -22,7 +22,6 @@ class FrameStorage(FrameArrays):
     """Adding transitions to the frame ring (each frame once, verified) and gathering frames and stacks from it."""
 
     # ------------------------------------------------------------------ adding
-
     def _oldest_alive_frame_id(self) -> int:
         """Frames with ids below this have been overwritten in the ring (or were lost when it grew)."""
         return max(self._next_frame_id - self.frame_capacity, self._lost_below)
@@ -174,7 +173,6 @@ class FrameStorage(FrameArrays):
         )
 
     # ------------------------------------------------------------------ reading
-
     def _gather_frames(self, ids: np.ndarray) -> np.ndarray:
         """The frames of global ids ``ids`` (any shape), copied out of the ring: ``(*ids.shape, c, H, W)`` uint8."""
         if ids.size and ids.min() < self._oldest_alive_frame_id():

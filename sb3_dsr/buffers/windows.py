@@ -66,9 +66,7 @@ class WindowSampling(TransitionSampling):
         Windows of ``length`` consecutive transitions (``length + 1`` observations) of one env and one episode,
         uniformly over all such windows (rejection sampling of starts, enumerated exactly when few are valid).
 
-        :param batch_size: Number of windows
-        :param length: Number of transitions per window
-        :param env: associated VecEnv to normalize the observations/rewards when sampling
+        :param env: as for :meth:`sample`, the VecNormalize that normalizes the observations and rewards.
         :param contiguous: With False, ``observations`` may be an overlapping view on the ``length + frame_stack``
             distinct frames of each window (about half the copying): never modify it in place (``.reshape``
             copies it, ``.float()`` and ``.to(device)`` read it normally).

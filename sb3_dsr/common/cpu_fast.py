@@ -4,21 +4,15 @@ and (opt-in) glibc's malloc keeping freed memory.
 Each is an optimisation of the plain path, the same function in public torch ops (``F.conv2d(...).relu_()`` in
 fp32); ``tests/library/test_cpu_fast.py`` runs both side by side, docs/speed.md has the measurements.
 
-* :func:`cpu_has_native_bf16`: the probe behind ``precision="auto"`` (bf16 where oneDNN runs it natively);
-* :func:`conv_relu`: ``ReLU(conv(x))``, fused on CPU by :class:`ConvReLU` over oneDNN's
-  ``_convolution_pointwise`` (the op torch.compile uses on CPU), saving one pass over the activations;
-* :func:`reuse_freed_memory`: an explicit, process-wide opt-in that the algorithms never call (see below).
-
 **The switch.** ``SB3_DSR_CPU_FAST_PATH=0`` in the environment (read at import), or :func:`set_enabled`
 ``(False)``, turns the first two off (``precision="auto"`` is then fp32 on CPU) for encoders that have not run
 on a device yet (each caches its compute dtype). On CUDA it changes nothing.
 
 **Malloc.** glibc serves a step's tensors of tens of megabytes with fresh ``mmap`` pages and returns them on
-``free``, so every step faults in and zeroes the same memory again (costly on a virtual machine).
-:func:`reuse_freed_memory` keeps freed memory in the heap (``M_MMAP_MAX = 0``, a 2 GiB trim threshold), as
-CUDA's caching allocator does. Being process-wide, it is for your own training script to call; the
-``sb3_dsr.zoo`` and ``rl_zoo3.train`` runs call it on CPU unless ``SB3_DSR_MALLOC_TUNING=0`` (jemalloc or
-tcmalloc through ``LD_PRELOAD`` do the same job).
+``free``, so every step faults in and zeroes the same memory again. :func:`reuse_freed_memory` keeps freed memory
+in the heap (``M_MMAP_MAX = 0``, a 2 GiB trim threshold), as CUDA's caching allocator does; the algorithms never
+call it (it is process-wide), the ``sb3_dsr.zoo`` and ``rl_zoo3.train`` runs do on CPU unless
+``SB3_DSR_MALLOC_TUNING=0`` (jemalloc or tcmalloc through ``LD_PRELOAD`` do the same job).
 """
 
 from __future__ import annotations

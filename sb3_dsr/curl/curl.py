@@ -133,7 +133,6 @@ class CURL(BaselineDrQ):
         stats.add(self._n_updates, curl_loss=loss, curl_accuracy=accuracy.mean())
 
     # --- persistence ---
-
     def _excluded_save_params(self) -> list[str]:
         excluded = ["similarity", "contrastive_optimizer", "contrastive_encoder_optimizer"]
         return [*super()._excluded_save_params(), *excluded]

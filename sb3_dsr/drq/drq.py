@@ -374,7 +374,6 @@ class DrQ(SAC):
         )
 
     # --- persistence: everything round-trips, and files are replaced atomically ---
-
     def save(
         self,
         path: str | pathlib.Path | io.BufferedIOBase,

@@ -179,7 +179,6 @@ class DrQDSR(DrQ):
         self._record_stats(stats)
 
     # --- the two updates, "separate" (Algorithm 1's order) and "joint", and the stages they share ---
-
     def _separate_update(self, windows: TransitionWindows, stats: TrainStats) -> None:
         """Algorithm 1, lines 14-15: the critic's update, the actor's, then the DSR step (the class docstring)."""
         cfg, batch, pad = self.dsr_config, windows.offsets.shape[0], self.augmentation_pad
@@ -355,7 +354,6 @@ class DrQDSR(DrQ):
         return loss
 
     # --- persistence ---
-
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "dsr_heads", "dsr_optimizer", "old_actor"]
 

@@ -213,14 +213,12 @@ def compute_loss(
     """The DSR loss of eq. 8 for one minibatch of windows, ``L_b = w_rm d_rm + w_im d_im + w_fm (delta_b * KL_b +
     w_rec rec_b)`` per window b (delta weights the KL part of f_dm, as in the final objective after eq. 15).
 
-    :param heads: the models, built from ``config``.
     :param z_window: (B, n >= config.n_latents, L) online latents z_t, z_{t+1}, ... WITH gradient to the encoder.
     :param actions: (B, >= window_length, A) a_t, a_{t+1}, ...
     :param rewards: (B, >= window_length) (or with a trailing 1) r_t, r_{t+1}, ...
     :param delta: the adaptive factor: scalar, or (B,) per window.
     :param q_inputs: {window position: (B, L) target-encoder latent} of ``config.target_positions``, or None.
     :param mask: (B,) which windows count (None: all).
-    :param gamma: the discount, for ``reward_discount_gamma``.
     :param detach_terms: False keeps the terms attached to the graph (to take each term's gradient).
     :return: ``(total, terms)``: the scalar loss and the unweighted scalar terms averaged over ``mask``:
         ``"total"`` and, for the enabled terms, ``"reward"``, ``"reward_amp_err"``, ``"reward_phase_err"``,

@@ -121,12 +121,10 @@ class PolicyAdapter:
     :param batch_size: augmented copies of the transition per update (PAD: 32).
     :param gradient_steps: updates per transition (PAD: 1).
     :param lr: learning rate of the adaptation; None keeps the self-supervised optimiser's (PAD: 1e-3).
-    :param reset: "episode" (PAD: each episode starts from the trained weights) or "never" (the adaptation carries
-        over between the episodes of an environment).
-    :param adapt_ss_head: False: only the shared convolutions change (PAD's paper); True: the self-supervised
-        branch and its MLP too (PAD's eval.py steps both optimisers).
-    :param optimizer_state: "training" (PAD's deep copy: Adam continues from the trained SS optimiser's state) or
-        "fresh" (a new Adam).
+    :param reset: "episode" (PAD: each episode starts from the trained weights) or "never" (it carries over).
+    :param adapt_ss_head: False: only the shared convolutions change (PAD's paper); True: the SS branch and its MLP
+        too (PAD's eval.py steps both optimisers).
+    :param optimizer_state: "training" (PAD: Adam continues from the trained SS optimiser's state) or "fresh".
     """
 
     def __init__(
@@ -153,7 +151,6 @@ class PolicyAdapter:
         self.n_updates = 0
 
     # --- the adapted copies ---
-
     def _new_copy(self) -> _AdaptedCopy:
         model = self.model
         policy = copy.deepcopy(model.policy)
@@ -220,7 +217,6 @@ class PolicyAdapter:
         return th.stack(self._losses).float().cpu().numpy()
 
     # --- SB3's predictor interface ---
-
     def predict(
         self,
         observation: np.ndarray,

@@ -86,7 +86,6 @@ class PAD(BaselineDrQ):
             self._setup_model()
 
     # --- the self-supervised branch ---
-
     def _setup_model(self) -> None:
         super()._setup_model()
         self._active_adapter = None
@@ -188,7 +187,6 @@ class PAD(BaselineDrQ):
         self._copy_batch_norm_stats_if_due()
 
     # --- policy adaptation during deployment ---
-
     def adapter(self, **adaptation_kwargs: Any) -> PolicyAdapter:
         """A :class:`~sb3_dsr.pad.adaptation.PolicyAdapter` of this model (``adaptation_kwargs`` over the model's)."""
         return PolicyAdapter(self, **check_adaptation_kwargs({**self.adaptation_kwargs, **adaptation_kwargs}))
@@ -240,7 +238,6 @@ class PAD(BaselineDrQ):
         return super()._sample_action(*args, **kwargs)
 
     # --- persistence ---
-
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "ss_head", "ss_optimizer", "_active_adapter", "_n_shared"]
 

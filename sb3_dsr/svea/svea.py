@@ -120,7 +120,6 @@ class SVEA(BaselineDrQ):
         stats.add(self._n_updates, critic_loss_shifted=loss.shifted, critic_loss_strong=loss.strong)
 
     # --- persistence (SVEA adds no network and no optimiser: the backbone's _get_torch_save_params is complete) ---
-
     def _excluded_save_params(self) -> list[str]:
         # The augmentation is rebuilt from strong_augmentation and its kwargs (which are saved).
         return [*super()._excluded_save_params(), "_strong_augment"]
