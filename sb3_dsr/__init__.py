@@ -32,25 +32,7 @@ _PUBLIC_NAMES = {
     "random_shift": "sb3_dsr.augmentations",
 }
 
-__all__ = [
-    "CURL",
-    "PAD",
-    "SVEA",
-    "AdaptingEvalCallback",
-    "DSRConfig",
-    "DrQ",
-    "DrQDSR",
-    "DrQPolicy",
-    "PixelEncoder",
-    "SequenceReplayBuffer",
-    "PolicyAdapter",
-    "TransitionWindows",
-    "WindowSamples",
-    "__version__",
-    "dtft",
-    "evaluate_with_adaptation",
-    "random_shift",
-]
+__all__ = sorted([*_PUBLIC_NAMES, "__version__"])
 
 if TYPE_CHECKING:
     from typing import Any

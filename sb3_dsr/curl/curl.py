@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Any, ClassVar
 
 import torch as th
-from stable_baselines3.common.type_aliases import GymEnv
+from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples
 
 from sb3_dsr.common.baseline import BaselineDrQ
 from sb3_dsr.common.checks import TrainStats
@@ -102,23 +102,15 @@ class CURL(BaselineDrQ):
             keys = self.key_encoder(positives)
         return self.similarity(queries, keys)
 
-    def _update(
-        self,
-        observations: th.Tensor,
-        actions: th.Tensor,
-        next_observations: th.Tensor,
-        rewards: th.Tensor,
-        dones: th.Tensor,
-        stats: TrainStats,
-    ) -> None:
+    def _update(self, data: ReplayBufferSamples, stats: TrainStats) -> None:
         """One CURL gradient step (CURL's ``update``): DrQ's SAC update, then the contrastive update when due on the
         critic's augmented observations (anchors) and fresh augmentations of them (positives)."""
-        obs_aug = self.augment(observations, self.n_q_augs)  # (M*B, C, h, w); the first copy is the anchor
-        next_obs_aug = self.augment(next_observations, self.n_target_augs)
-        self._sac_update(obs_aug, actions, next_obs_aug, rewards, dones, stats)
+        obs_aug = self.augment(data.observations, self.n_q_augs)  # (M*B, C, h, w); the first copy is the anchor
+        next_obs_aug = self.augment(data.next_observations, self.n_target_augs)
+        self._sac_update(obs_aug, next_obs_aug, data, stats)
         if self._is_due(self.contrastive_update_interval):
-            batch = actions.shape[0]
-            self._contrastive_step(obs_aug[:batch], self.augment(observations, 1), stats)
+            batch = data.actions.shape[0]
+            self._contrastive_step(obs_aug[:batch], self.augment(data.observations, 1), stats)
         self._copy_batch_norm_stats_if_due()
 
     def _contrastive_step(self, anchors: th.Tensor, positives: th.Tensor, stats: TrainStats) -> None:

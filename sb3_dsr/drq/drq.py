@@ -12,7 +12,7 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples, Schedule
 from stable_baselines3.common.utils import polyak_update
 
 from sb3_dsr.augmentations import cropped_copies, shifted_copies
@@ -306,40 +306,26 @@ class DrQ(SAC):
         stats = self._begin_train()
         for _ in range(gradient_steps):
             data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
-            self._update(data.observations, data.actions, data.next_observations, data.rewards, data.dones, stats)
+            self._update(data, stats)
             self._n_updates += 1
         self._record_stats(stats)
 
-    def _update(
-        self,
-        observations: th.Tensor,
-        actions: th.Tensor,
-        next_observations: th.Tensor,
-        rewards: th.Tensor,
-        dones: th.Tensor,
-        stats: TrainStats,
-    ) -> None:
+    def _update(self, data: ReplayBufferSamples, stats: TrainStats) -> None:
         """One DrQ gradient step: M augmented copies of o_t for the critic loss, K of o_{t+1} for its target."""
-        obs_aug = self.augment(observations, self.n_q_augs)  # (M*B, C, H, W)
-        next_obs_aug = self.augment(next_observations, self.n_target_augs)  # (K*B, C, H, W)
-        self._sac_update(obs_aug, actions, next_obs_aug, rewards, dones, stats)
+        obs_aug = self.augment(data.observations, self.n_q_augs)  # (M*B, C, H, W)
+        next_obs_aug = self.augment(data.next_observations, self.n_target_augs)  # (K*B, C, H, W)
+        self._sac_update(obs_aug, next_obs_aug, data, stats)
 
     def _sac_update(
-        self,
-        obs_aug: th.Tensor,
-        actions: th.Tensor,
-        next_obs_aug: th.Tensor,
-        rewards: th.Tensor,
-        dones: th.Tensor,
-        stats: TrainStats,
+        self, obs_aug: th.Tensor, next_obs_aug: th.Tensor, data: ReplayBufferSamples, stats: TrainStats
     ) -> None:
         """DrQ's gradient step on M (K) copy-major augmented copies of the (next) observations: the critic's
         update, the actor's and the target's when due. CURL and PAD call it, then their auxiliary update."""
-        batch = actions.shape[0]
+        actions, batch = data.actions, data.actions.shape[0]
         ent_coef = self._current_ent_coef()
         latent = self.policy.encoder(obs_aug)  # (M*B, L), trains the encoder
         next_latent, next_target_latent = self._encode_next(next_obs_aug)  # (K*B, L) each
-        target_q = self._target_q(next_latent, next_target_latent, rewards, dones, ent_coef)
+        target_q = self._target_q(next_latent, next_target_latent, data.rewards, data.dones, ent_coef)
         critic_loss = self._critic_loss(latent, actions, target_q)
         step(critic_loss, self.critic.optimizer)
         stats.add(self._n_updates, critic_loss=critic_loss, ent_coef=ent_coef)

@@ -9,7 +9,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 import torch as th
-from stable_baselines3.common.type_aliases import GymEnv
+from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples
 from torch import nn
 from torch.nn import functional as F
 
@@ -165,23 +165,15 @@ class PAD(BaselineDrQ):
         through ``encoder`` and ``head`` (the model's own by default, an adapted copy's in deployment)."""
         return F.mse_loss(self.predict_actions(observations, next_observations, encoder, head), actions)
 
-    def _update(
-        self,
-        observations: th.Tensor,
-        actions: th.Tensor,
-        next_observations: th.Tensor,
-        rewards: th.Tensor,
-        dones: th.Tensor,
-        stats: TrainStats,
-    ) -> None:
+    def _update(self, data: ReplayBufferSamples, stats: TrainStats) -> None:
         """One PAD gradient step (PAD's ``update``): DrQ's SAC update, then the self-supervised update when due."""
-        obs_aug = self.augment(observations, self.n_q_augs)  # (M*B, C, h, w)
-        next_obs_aug = self.augment(next_observations, self.n_target_augs)
-        self._sac_update(obs_aug, actions, next_obs_aug, rewards, dones, stats)
+        obs_aug = self.augment(data.observations, self.n_q_augs)  # (M*B, C, h, w)
+        next_obs_aug = self.augment(data.next_observations, self.n_target_augs)
+        self._sac_update(obs_aug, next_obs_aug, data, stats)
         if self._is_due(self.ss_update_interval):
-            batch = actions.shape[0]
+            batch = data.actions.shape[0]
             # The critic's augmented images, as PAD's update_inv reads the critic's crops.
-            loss = self.self_supervised_loss(obs_aug[:batch], next_obs_aug[:batch], actions)
+            loss = self.self_supervised_loss(obs_aug[:batch], next_obs_aug[:batch], data.actions)
             step(loss, self.ss_optimizer)
             stats.add(self._n_updates, inverse_dynamics_loss=loss)
         self._copy_batch_norm_stats_if_due()

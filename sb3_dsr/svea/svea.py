@@ -6,7 +6,7 @@ from __future__ import annotations
 from typing import Any, ClassVar
 
 import torch as th
-from stable_baselines3.common.type_aliases import GymEnv
+from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples
 
 from sb3_dsr.common.baseline import BaselineDrQ
 from sb3_dsr.common.checks import TrainStats
@@ -88,27 +88,19 @@ class SVEA(BaselineDrQ):
             )
         return augmented
 
-    def _update(
-        self,
-        observations: th.Tensor,
-        actions: th.Tensor,
-        next_observations: th.Tensor,
-        rewards: th.Tensor,
-        dones: th.Tensor,
-        stats: TrainStats,
-    ) -> None:
+    def _update(self, data: ReplayBufferSamples, stats: TrainStats) -> None:
         """One SVEA gradient step (DMC-GB's ``SVEA.update``): the critic on the shifted and the strongly augmented
         observations against one target from the shifted next observations, then actor and target when due."""
-        batch, half = actions.shape[0], self.n_q_augs * actions.shape[0]
-        obs_shifted = self.augment(observations, self.n_q_augs)  # (M*B, C, h, w): s; the first copy feeds the actor
+        batch, half = data.actions.shape[0], self.n_q_augs * data.actions.shape[0]
+        obs_shifted = self.augment(data.observations, self.n_q_augs)  # (M*B, C, h, w): s, the first copy for the actor
         obs_strong = self.strong_augment(obs_shifted)  # (M*B, C, h, w): s_aug = tau(s)
         # The target reads the shifted next observations only; the strong augmentation never reaches it.
-        next_obs_shifted = self.augment(next_observations, self.n_target_augs)  # (K*B, C, h, w)
+        next_obs_shifted = self.augment(data.next_observations, self.n_target_augs)  # (K*B, C, h, w)
         ent_coef = self._current_ent_coef()
         latent = self.policy.encoder(th.cat([obs_shifted, obs_strong]))  # (2*M*B, L): both streams in one pass
         next_latent, next_target_latent = self._encode_next(next_obs_shifted)
-        target_q = self._target_q(next_latent, next_target_latent, rewards, dones, ent_coef)
-        q_values = self.critic.q_values(latent, actions.repeat(2 * self.n_q_augs, 1))  # each (2*M*B, 1)
+        target_q = self._target_q(next_latent, next_target_latent, data.rewards, data.dones, ent_coef)
+        q_values = self.critic.q_values(latent, data.actions.repeat(2 * self.n_q_augs, 1))  # each (2*M*B, 1)
         loss = svea_critic_loss(
             [q[:half] for q in q_values], [q[half:] for q in q_values], target_q, self.svea_alpha, self.svea_beta
         )

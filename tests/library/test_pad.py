@@ -156,10 +156,10 @@ def test_ss_update_schedule_reads_the_critics_images_and_trains_shared_convs_bra
     critic_images: list[tuple[th.Tensor, th.Tensor]] = []
     sac_update, ss_loss = model._sac_update, model.self_supervised_loss
 
-    def recording_sac_update(obs_aug, actions, next_obs_aug, *args):
+    def recording_sac_update(obs_aug, next_obs_aug, *args):
         critic_images.append((obs_aug.clone(), next_obs_aug.clone()))
         events.append(("sac", model._n_updates))
-        sac_update(obs_aug, actions, next_obs_aug, *args)
+        sac_update(obs_aug, next_obs_aug, *args)
 
     def recording_ss_loss(observations, next_observations, actions, **kwargs):
         events.append(("ss", model._n_updates))
@@ -474,7 +474,7 @@ def test_an_encoder_without_a_convolutional_trunk_is_shared_whole():
     assert np.isfinite(model.logger.name_to_value["train/critic_loss"])
     stats = TrainStats("PAD")
     batch = model.replay_buffer.sample(8)
-    model._update(batch.observations, batch.actions, batch.next_observations, batch.rewards, batch.dones, stats)
+    model._update(batch, stats)
     assert "inverse_dynamics_loss" in stats.finalize()
 
 

@@ -153,7 +153,7 @@ def test_a_steps_critic_loss_is_the_hand_computed_objective_on_the_shifted_and_t
 
     model._target_q = recording_target_q
     stats = TrainStats("SVEA")
-    model._update(batch.observations, batch.actions, batch.next_observations, batch.rewards, batch.dones, stats)
+    model._update(batch, stats)
     (target,) = targets
     target = target.numpy()
     with th.no_grad():  # a shift of 0 pixels leaves the observation as it is
@@ -195,10 +195,10 @@ def test_the_target_and_the_actor_never_see_the_strong_augmentation():
         model._actor_and_temperature_step,
     )
 
-    def recording_update(observations, actions, next_observations, *args):
-        raw.update(observations=observations, next_observations=next_observations)
-        update(observations, actions, next_observations, *args)
-        assert th.equal(strong.inputs[-1], observations)  # the strong augmentation of the (shifted) observations
+    def recording_update(data, *args):
+        raw.update(observations=data.observations, next_observations=data.next_observations)
+        update(data, *args)
+        assert th.equal(strong.inputs[-1], data.observations)  # the strong augmentation of the (shifted) observations
 
     def recording_target_q(next_latent, next_target_latent, *args):
         with th.no_grad():
