@@ -34,7 +34,7 @@ class WindowSampling(TransitionSampling):
 
     def num_valid_windows(self, length: int) -> int:
         """Number of distinct windows of ``length`` transitions that :meth:`sample_windows` can return."""
-        self._check_length(length)
+        self._check_request(length)
         logical, env_indices = self._all_window_candidates(length)
         return int(np.count_nonzero(self._starts_in_one_episode(logical, env_indices, length)))
 
@@ -45,7 +45,7 @@ class WindowSampling(TransitionSampling):
         return first[env_indices] + offsets, env_indices
 
     @staticmethod
-    def _check_length(length: int, batch_size: int = 1) -> None:
+    def _check_request(length: int, batch_size: int = 1) -> None:
         if int(length) != length or length < 1:
             raise ValueError(f"Window length must be a positive integer (number of transitions), got {length!r}.")
         if batch_size < 1:
@@ -71,7 +71,7 @@ class WindowSampling(TransitionSampling):
             distinct frames of each window (about half the copying): never modify it in place (``.reshape``
             copies it, ``.float()`` and ``.to(device)`` read it normally).
         """
-        self._check_length(length, batch_size)
+        self._check_request(length, batch_size)
         first, counts = self._window_candidates(length)
         if int(counts.sum()) == 0:
             raise self._no_window_error(length)
@@ -112,7 +112,7 @@ class WindowSampling(TransitionSampling):
         of the stored data) that contains t. No window crosses an episode end; a transition of an episode
         shorter than ``length`` gets ``valid=False``. Arguments as for :meth:`sample_windows`.
         """
-        self._check_length(length, batch_size)
+        self._check_request(length, batch_size)
         first, logical, env_indices = self._draw_transitions(batch_size, "sample_transition_windows")  # (B,)
         size = self.size()
         oldest = self._oldest_position()

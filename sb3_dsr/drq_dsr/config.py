@@ -54,6 +54,13 @@ _FLOAT_RANGES: dict[str, tuple[str, Callable[[float], bool]]] = {
 _REMOVED_OPTIONS: dict[str, Any] = {"adaptive_rho": "mean_of_ratios", "adaptive_per_sample": True}
 
 
+def _removed_option_error(setting: str, only: str = "") -> ValueError:
+    return ValueError(
+        f"This DSRConfig was saved with {setting}, an option that is no longer implemented{only} "
+        "(docs/algorithms.md lists the removed options). Load it with the sb3-dsr version that saved it."
+    )
+
+
 @dataclass(frozen=True)
 class DSRConfig:
     """Options of the DSR auxiliary loss. Defaults are the ``"paper"`` preset.
@@ -220,16 +227,12 @@ class DSRConfig:
         """Unpickle (a model zip's ``dsr_config``), also one saved before options were removed: a removed option
         at the value every run used is dropped, any other value is refused, naming it."""
         state = dict(state)
-        saved = [(name, state.pop(name, kept), kept) for name, kept in _REMOVED_OPTIONS.items()]
-        refused = [(f"{name}={value!r}", f" (only {name}={kept!r} is)") for name, value, kept in saved if value != kept]
+        for name, kept in _REMOVED_OPTIONS.items():
+            value = state.pop(name, kept)
+            if value != kept:
+                raise _removed_option_error(f"{name}={value!r}", f" (only {name}={kept!r} is)")
         if state.get("forward_objective") == "one":
-            refused.append(("forward_objective='one'", ""))
-        if refused:
-            setting, only = refused[0]
-            raise ValueError(
-                f"This DSRConfig was saved with {setting}, an option that is no longer implemented{only} "
-                "(docs/algorithms.md lists the removed options). Load it with the sb3-dsr version that saved it."
-            )
+            raise _removed_option_error("forward_objective='one'")
         self.__dict__.update(state)
 
     # --- derived sizes -------------------------------------------------------------------------
